@@ -1,0 +1,175 @@
+"""One grain-grain contact: normal, sliding, rolling and twisting modes (spec §2-§5).
+
+Each mode is its own small function, composed in `contact_forces`. Everything is scalar float64,
+so numba keeps it in registers; the parameter vector P is packed by `pack_parameters`.
+"""
+import math
+
+import numpy as np
+from numba import njit
+
+# indices into the parameter vector P
+R, MASS, INERTIA, KN, FADH, DAMP, REFF, KS, XS_C, KR, XR_C, KT, PHI_C, DT, DRAG, DELTA_MAX = range(16)
+N_PARAMS = 16
+
+
+def pack_parameters(material, dt, drag_time=0.0, max_overlap_fraction=0.1):
+    """Material → P. A switched-off mode gets stiffness 0; yield off gets infinite limits.
+
+    drag_time > 0 adds the relaxation drag F = −m v/τ_d, τ = −I ω/τ_d (spec §7.3).
+    max_overlap_fraction: an overlap beyond this fraction of r flags a numerical failure.
+    """
+    m = material
+    P = np.zeros(N_PARAMS)
+    P[R] = m.radius
+    P[MASS] = m.mass
+    P[INERTIA] = m.moment_of_inertia
+    P[KN] = m.hertz_constant
+    P[FADH] = m.adhesion_force
+    P[DAMP] = m.normal_damping
+    P[REFF] = m.reduced_radius
+    P[KS] = m.sliding_stiffness if m.sliding else 0.0
+    P[KR] = m.rolling_stiffness if m.rolling else 0.0
+    P[KT] = m.twisting_stiffness if m.twisting else 0.0
+    inf = math.inf
+    P[XS_C] = m.sliding_critical_displacement if m.tangential_yield else inf
+    P[XR_C] = m.rolling_critical_displacement if m.tangential_yield else inf
+    P[PHI_C] = m.twisting_critical_angle if m.tangential_yield else inf
+    P[DT] = dt
+    P[DRAG] = 1.0 / drag_time if drag_time > 0 else 0.0
+    P[DELTA_MAX] = max_overlap_fraction * m.radius
+    return P
+
+
+@njit(cache=True, inline="always")
+def normal_force(delta, vn, P):
+    """Eq. 1: F_n = k_n δ^{3/2} − F_adh − A √(R_eff δ) v_n, positive repulsive."""
+    return P[KN] * delta * math.sqrt(delta) - P[FADH] - P[DAMP] * math.sqrt(P[REFF] * delta) * vn
+
+
+@njit(cache=True, inline="always")
+def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
+    """Rotate a stored spring into the tangent plane keeping its length, add u·dt, yield at crit."""
+    old2 = sx * sx + sy * sy + sz * sz
+    sn = sx * nx + sy * ny + sz * nz
+    sx -= sn * nx
+    sy -= sn * ny
+    sz -= sn * nz
+    new2 = sx * sx + sy * sy + sz * sz
+    if new2 > 0.0:
+        scale = math.sqrt(old2 / new2)
+        sx *= scale
+        sy *= scale
+        sz *= scale
+    sx += ux * dt
+    sy += uy * dt
+    sz += uz * dt
+    mag2 = sx * sx + sy * sy + sz * sz
+    if mag2 > crit * crit:
+        # truncate along the current direction to the limit (never reset to zero)
+        scale = crit / math.sqrt(mag2)
+        sx *= scale
+        sy *= scale
+        sz *= scale
+    return sx, sy, sz
+
+
+@njit(cache=True)
+def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
+                   s, P):
+    """Forces of one touching contact (L < 2r). d = x_j − x_i, vr = v_j − v_i.
+
+    s: the contact's spring state, a view of 7 floats (ξ_s[3], ξ_r[3], φ), updated in place.
+    Returns (force on i [3], torque on i [3], torque on j [3]); the force on j is −(force on i).
+    """
+    inv = 1.0 / L
+    nx = dx * inv
+    ny = dy * inv
+    nz = dz * inv
+    delta = 2.0 * P[R] - L
+    arm = 0.5 * L
+    dt = P[DT]
+
+    # normal
+    vn = vrx * nx + vry * ny + vrz * nz
+    fn = normal_force(delta, vn, P)
+    fx = -fn * nx
+    fy = -fn * ny
+    fz = -fn * nz
+    tix = 0.0
+    tiy = 0.0
+    tiz = 0.0
+    tjx = 0.0
+    tjy = 0.0
+    tjz = 0.0
+
+    # sliding: slip of the contact point of j relative to that of i
+    if P[KS] > 0.0:
+        sx = wix + wjx
+        sy = wiy + wjy
+        sz = wiz + wjz
+        vtx = vrx - vn * nx - arm * (sy * nz - sz * ny)
+        vty = vry - vn * ny - arm * (sz * nx - sx * nz)
+        vtz = vrz - vn * nz - arm * (sx * ny - sy * nx)
+        a, b, c = spring_update(s[0], s[1], s[2], nx, ny, nz, vtx, vty, vtz, dt, P[XS_C])
+        s[0] = a
+        s[1] = b
+        s[2] = c
+        ftx = P[KS] * a
+        fty = P[KS] * b
+        ftz = P[KS] * c
+        fx += ftx
+        fy += fty
+        fz += ftz
+        # τ_i = τ_j = (L/2) n × F_t,i
+        cx = arm * (ny * ftz - nz * fty)
+        cy = arm * (nz * ftx - nx * ftz)
+        cz = arm * (nx * fty - ny * ftx)
+        tix += cx
+        tiy += cy
+        tiz += cz
+        tjx += cx
+        tjy += cy
+        tjz += cz
+
+    # rolling: v_R = R_eff (ω_i − ω_j) × n; torque on i = R_eff n × (−k_r ξ_r)
+    if P[KR] > 0.0:
+        ox = wix - wjx
+        oy = wiy - wjy
+        oz = wiz - wjz
+        reff = P[REFF]
+        urx = reff * (oy * nz - oz * ny)
+        ury = reff * (oz * nx - ox * nz)
+        urz = reff * (ox * ny - oy * nx)
+        a, b, c = spring_update(s[3], s[4], s[5], nx, ny, nz, urx, ury, urz, dt, P[XR_C])
+        s[3] = a
+        s[4] = b
+        s[5] = c
+        k = -P[KR] * reff
+        cx = k * (ny * c - nz * b)
+        cy = k * (nz * a - nx * c)
+        cz = k * (nx * b - ny * a)
+        tix += cx
+        tiy += cy
+        tiz += cz
+        tjx -= cx
+        tjy -= cy
+        tjz -= cz
+
+    # twisting: φ += (ω_i − ω_j)·n dt; torque on i = −k_t φ n
+    if P[KT] > 0.0:
+        phi = s[6] + ((wix - wjx) * nx + (wiy - wjy) * ny + (wiz - wjz) * nz) * dt
+        if phi > P[PHI_C]:
+            phi = P[PHI_C]
+        elif phi < -P[PHI_C]:
+            phi = -P[PHI_C]
+        s[6] = phi
+        k = -P[KT] * phi
+        tix += k * nx
+        tiy += k * ny
+        tiz += k * nz
+        tjx -= k * nx
+        tjy -= k * ny
+        tjz -= k * nz
+
+    return fx, fy, fz, tix, tiy, tiz, tjx, tjy, tjz, delta

@@ -1,0 +1,299 @@
+"""Velocity Verlet for translation and rotation (LAMMPS run_style verlet + fix nve/sphere order).
+
+Per step: half kick, drift, forces at x(t+Δt) with half-step velocities (springs incremented with
+those), half kick. The contact history lives on the neighbour-list entries (one 7-float spring
+record per pair i < j) and is carried over at each rebuild.
+
+Forces are computed in two phases so threads never race and sums never depend on the thread
+count: phase 1 (parallel over grains) evaluates every touching pair into its own record; phase 2
+(serial, fixed order) adds the records onto the grains.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from kernel.contact import (DELTA_MAX, DRAG, DT, FADH, INERTIA, KN, KR, KS, KT, MASS, R, REFF,
+                            contact_forces, pack_parameters)
+from kernel.neighbors import build_neighbors, transfer_springs
+
+N_SPRING = 7  # ξ_s[3], ξ_r[3], φ
+N_PAIR = 9    # force on i[3], torque on i[3], torque on j[3]
+
+# status codes returned by the stepping loop
+OK, NEED_REBUILD, OVERLAP_TOO_LARGE = 0, 1, 2
+
+
+@njit(cache=True, parallel=True)
+def compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, commit):
+    """Forces and torques at the current state; returns the largest overlap among contacts."""
+    n = x.shape[0]
+    two_r2 = (2.0 * P[R]) ** 2
+    maxdelta = np.zeros(n)
+    for i in prange(n):
+        md = 0.0
+        for q in range(start[i], start[i + 1]):
+            j = index[q]
+            dx = x[j, 0] - x[i, 0]
+            dy = x[j, 1] - x[i, 1]
+            dz = x[j, 2] - x[i, 2]
+            L2 = dx * dx + dy * dy + dz * dz
+            if L2 < two_r2:
+                s = springs[q] if commit else springs[q].copy()
+                res = contact_forces(dx, dy, dz, np.sqrt(L2),
+                                     v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2],
+                                     w[i, 0], w[i, 1], w[i, 2], w[j, 0], w[j, 1], w[j, 2], s, P)
+                for c in range(9):
+                    pair[q, c] = res[c]
+                touch[q] = 1
+                if res[9] > md:
+                    md = res[9]
+            else:
+                touch[q] = 0
+                if commit:
+                    for c in range(7):
+                        springs[q, c] = 0.0  # contact lost (L >= 2r): history discarded
+        maxdelta[i] = md
+    # phase 2: fixed order, so the sums are the same for any thread count
+    drag = P[DRAG]
+    m = P[MASS]
+    inertia = P[INERTIA]
+    for i in range(n):
+        for d in range(3):
+            f[i, d] = -m * drag * v[i, d]
+            t[i, d] = -inertia * drag * w[i, d]
+    for i in range(n):
+        for q in range(start[i], start[i + 1]):
+            if touch[q]:
+                j = index[q]
+                for d in range(3):
+                    f[i, d] += pair[q, d]
+                    f[j, d] -= pair[q, d]
+                    t[i, d] += pair[q, 3 + d]
+                    t[j, d] += pair[q, 6 + d]
+    return maxdelta.max() if n > 0 else 0.0
+
+
+@njit(cache=True, parallel=True)
+def _kick(v, w, f, t, hm, hi):
+    for i in prange(v.shape[0]):
+        for d in range(3):
+            v[i, d] += hm * f[i, d]
+            w[i, d] += hi * t[i, d]
+
+
+@njit(cache=True, parallel=True)
+def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2):
+    n = x.shape[0]
+    moved = np.zeros(n, dtype=np.uint8)
+    for i in prange(n):
+        d2 = 0.0
+        for d in range(3):
+            v[i, d] += hm * f[i, d]
+            w[i, d] += hi * t[i, d]
+            x[i, d] += dt * v[i, d]
+            e = x[i, d] - x_build[i, d]
+            d2 += e * e
+        moved[i] = d2 > half_skin2
+    return moved.any()
+
+
+@njit(cache=True)
+def advance(x, v, w, f, t, P, start, index, springs, pair, touch, x_build, half_skin2,
+            nsteps, mid_step):
+    """Up to nsteps steps. Returns (steps completed, status, largest overlap).
+
+    Stops after a drift that moved some grain by more than skin/2 since the last rebuild
+    (status NEED_REBUILD, state left mid-step: call again with mid_step=True after rebuilding).
+    """
+    dt = P[DT]
+    hm = 0.5 * dt / P[MASS]
+    hi = 0.5 * dt / P[INERTIA]
+    done = 0
+    maxdelta = 0.0
+    while done < nsteps:
+        if not mid_step:
+            if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2):
+                return done, NEED_REBUILD, maxdelta
+        mid_step = False
+        md = compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, True)
+        if md > maxdelta:
+            maxdelta = md
+        _kick(v, w, f, t, hm, hi)
+        done += 1
+        if md > P[DELTA_MAX]:
+            return done, OVERLAP_TOO_LARGE, maxdelta
+    return done, OK, maxdelta
+
+
+@njit(cache=True)
+def potential_energy(x, P, start, index, springs):
+    """U_n(δ) = −F_adh δ + (2/5) k_n δ^{5/2} plus the elastic energy of the springs."""
+    two_r = 2.0 * P[R]
+    u = 0.0
+    for i in range(x.shape[0]):
+        for q in range(start[i], start[i + 1]):
+            j = index[q]
+            L = np.sqrt(((x[j] - x[i]) ** 2).sum())
+            if L < two_r:
+                delta = two_r - L
+                u += -P[FADH] * delta + 0.4 * P[KN] * delta ** 2.5
+                s = springs[q]
+                u += 0.5 * P[KS] * (s[0] ** 2 + s[1] ** 2 + s[2] ** 2)
+                u += 0.5 * P[KR] * (s[3] ** 2 + s[4] ** 2 + s[5] ** 2)
+                u += 0.5 * P[KT] * s[6] ** 2
+    return u
+
+
+class NumericalFailure(RuntimeError):
+    """The state went non-finite or an overlap exceeded its safe bound."""
+
+    def __init__(self, reason: str, step: int):
+        super().__init__(f"{reason} at step {step}")
+        self.reason = reason
+        self.step = step
+
+
+def check_time_step(material, dt):
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"time step dt={dt!r}: expected a positive finite number of seconds")
+    limit = 0.1 * material.normal_period
+    if dt > limit:
+        raise ValueError(f"time step dt={dt:g} s: expected at most a tenth of the contact period "
+                         f"({limit:g} s)")
+
+
+class Simulation:
+    """Grains of one material, integrated in time. Arrays are SI, shape (N, 3), float64."""
+
+    def __init__(self, material, x, v, w=None, dt=50e-12, skin=1e-7, drag_time=0.0,
+                 threads=1, max_overlap_fraction=0.1):
+        check_time_step(material, dt)
+        if threads is not None:
+            numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+        self.material = material
+        self.P = pack_parameters(material, dt, drag_time, max_overlap_fraction)
+        self.dt = dt
+        self.skin = skin
+        n = len(x)
+        self.x = np.ascontiguousarray(x, dtype=np.float64).reshape(n, 3).copy()
+        self.v = np.ascontiguousarray(v, dtype=np.float64).reshape(n, 3).copy()
+        self.w = np.zeros((n, 3)) if w is None else np.array(w, dtype=np.float64).reshape(n, 3)
+        self.f = np.zeros((n, 3))
+        self.t = np.zeros((n, 3))
+        self.step = 0
+        self.max_overlap = 0.0
+        self.rebuilds = 0
+        self._rebuild(None)
+        # set-up forces, as LAMMPS does, without touching the contact history
+        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.springs,
+                       self.pair, self.touch, self.f, self.t, False)
+
+    @property
+    def n(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def time(self) -> float:
+        return self.step * self.dt
+
+    def set_drag(self, drag_time: float) -> None:
+        self.P[DRAG] = 1.0 / drag_time if drag_time > 0 else 0.0
+
+    def _rebuild(self, old):
+        start, index = build_neighbors(self.x, 2 * self.material.radius + self.skin)
+        springs = np.zeros((len(index), N_SPRING))
+        if old is not None:
+            transfer_springs(old[0], old[1], old[2], start, index, springs)
+        self.start, self.index, self.springs = start, index, springs
+        self.pair = np.zeros((len(index), N_PAIR))
+        self.touch = np.zeros(len(index), dtype=np.uint8)
+        self.x_build = self.x.copy()
+        self.rebuilds += 1
+
+    def run(self, nsteps: int) -> None:
+        """Advance nsteps steps; raises NumericalFailure on a non-finite state or a huge overlap."""
+        half_skin2 = (0.5 * self.skin) ** 2
+        remaining = int(nsteps)
+        mid = False
+        while remaining > 0 or mid:
+            done, status, md = advance(self.x, self.v, self.w, self.f, self.t, self.P,
+                                       self.start, self.index, self.springs, self.pair,
+                                       self.touch, self.x_build, half_skin2, max(remaining, 1),
+                                       mid)
+            self.step += done
+            remaining -= done
+            self.max_overlap = max(self.max_overlap, md)
+            mid = False
+            if status == NEED_REBUILD:
+                if not np.isfinite(self.x).all():
+                    raise NumericalFailure("non-finite grain positions", self.step)
+                self._rebuild((self.start, self.index, self.springs))
+                mid = True
+            elif status == OVERLAP_TOO_LARGE:
+                raise NumericalFailure(f"overlap {md:.3g} m exceeds the safe bound "
+                                       f"{self.P[DELTA_MAX]:.3g} m", self.step)
+        if not (np.isfinite(self.x).all() and np.isfinite(self.v).all() and np.isfinite(self.w).all()):
+            raise NumericalFailure("non-finite grain state", self.step)
+
+    # --- observables of the state ---
+    def contact_pairs(self):
+        """(i, j) of the touching contacts, i < j, as of the last force evaluation."""
+        sel = self.touch.astype(bool)
+        i = np.repeat(np.arange(self.n), np.diff(self.start))[sel]
+        return i, self.index[sel]
+
+    def kinetic_energy(self) -> float:
+        m = self.material
+        return float(0.5 * m.mass * (self.v**2).sum() + 0.5 * m.moment_of_inertia * (self.w**2).sum())
+
+    def potential_energy(self) -> float:
+        return float(potential_energy(self.x, self.P, self.start, self.index, self.springs))
+
+    def angular_momentum(self):
+        m = self.material
+        return m.mass * np.cross(self.x, self.v).sum(axis=0) + m.moment_of_inertia * self.w.sum(axis=0)
+
+    # --- checkpoints: the whole state, written atomically ---
+    def save_checkpoint(self, path) -> None:
+        i, j = self.contact_pairs()
+        sel = self.touch.astype(bool)
+        path = os.fspath(path)
+        folder = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".ckpt-", suffix=".npz")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, x=self.x, v=self.v, w=self.w, f=self.f, t=self.t,
+                         step=np.int64(self.step), max_overlap=self.max_overlap,
+                         contact_i=i, contact_j=j, springs=self.springs[sel])
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    def load_checkpoint(self, path) -> None:
+        with np.load(os.fspath(path)) as z:
+            if z["x"].shape != self.x.shape:
+                raise ValueError(f"checkpoint {path}: holds {len(z['x'])} grains, expected {self.n}")
+            self.x[:] = z["x"]
+            self.v[:] = z["v"]
+            self.w[:] = z["w"]
+            self.f[:] = z["f"]
+            self.t[:] = z["t"]
+            self.step = int(z["step"])
+            self.max_overlap = float(z["max_overlap"])
+            ci, cj, cs = z["contact_i"], z["contact_j"], z["springs"]
+        counts = np.bincount(ci, minlength=self.n)
+        old_start = np.zeros(self.n + 1, dtype=np.int64)
+        np.cumsum(counts, out=old_start[1:])
+        self._rebuild((old_start, cj.astype(np.int64), np.ascontiguousarray(cs)))
+        # refresh which pairs touch (scratch forces: the saved f, t are the ones to integrate with)
+        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.springs,
+                       self.pair, self.touch, np.zeros_like(self.f), np.zeros_like(self.t), False)
