@@ -42,7 +42,10 @@ def compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, commit)
             dy = x[j, 1] - x[i, 1]
             dz = x[j, 2] - x[i, 2]
             L2 = dx * dx + dy * dy + dz * dz
-            if L2 < two_r2:
+            if L2 == 0.0:
+                md = 2.0 * P[R]  # coincident grains: reported as an overlap beyond any bound
+                touch[q] = 0
+            elif L2 < two_r2:
                 s = springs[q] if commit else springs[q].copy()
                 res = contact_forces(dx, dy, dz, np.sqrt(L2),
                                      v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2],

@@ -1,0 +1,30 @@
+import numpy as np
+import pytest
+
+from schemas import Material
+
+
+@pytest.fixture(scope="session")
+def silica():
+    return Material()
+
+
+def lattice_cluster(material, k, origin=(0.0, 0.0, 0.0)):
+    """k×k×k simple-cubic cluster at the equilibrium spacing 2r − δ_eq (6 contacts inside)."""
+    L = 2 * material.radius - material.equilibrium_overlap
+    g = np.arange(k) * L
+    x = np.array([[a, b, c] for a in g for b in g for c in g])
+    return x - x.mean(axis=0) + np.asarray(origin)
+
+
+def two_cluster_collision(material, k=4, velocity=5.0):
+    """Two lattice clusters approaching head-on along x: contacts form, break, grains fly off."""
+    L = 2 * material.radius - material.equilibrium_overlap
+    half = (k - 1) * L / 2 + material.radius + 2e-9
+    a = lattice_cluster(material, k, (-half, 0.3 * L, 0.1 * L))
+    b = lattice_cluster(material, k, (half, 0.0, 0.0))
+    x = np.vstack([a, b])
+    v = np.zeros_like(x)
+    v[: len(a), 0] = velocity / 2
+    v[len(a):, 0] = -velocity / 2
+    return x, v
