@@ -1,0 +1,227 @@
+"""Throughput benchmark: a head-on sphere–sphere collision, ours and (optionally) LAMMPS.
+
+Two sphere aggregates of N grains each, filling factor Φ = 0.24 (R = (N/Φ)^(1/3) r), built by
+random attachment at the equilibrium spacing 2r − δ_eq and NOT relaxed (construction already puts
+every bond at δ_eq; relaxation would change nothing the timing cares about), placed with a 1 nm
+surface gap and approaching at 10 m/s relative velocity (±5 m/s). The timed runs cover the
+approach and first contact of the collision.
+
+Method. compile_s is the first Simulation construction + run(1) on a tiny (2-grain) system of
+the same types: numba compilation, or loading the on-disk cache. Then the 2N-grain Simulation is
+built and stepped once (set-up, untimed), and `repeats` consecutive calls `sim.run(steps)` on the
+SAME simulation (continuing in time) are timed with perf_counter. grain-steps/s = 2N·steps/s,
+reported as median (headline), min and max over the repeats. Resident memory: VmRSS before the
+big Simulation is built (after compilation) and after the runs; the increase over 2N.
+
+peer="lammps" runs the same positions and velocities in LAMMPS (PyPI wheel, serial, one thread)
+in the same process, after our runs: one untimed `run 1`, then `repeats` × `run steps pre no
+post no` timed the same way.
+"""
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from schemas.material import Material
+
+FILLING_FACTOR = 0.24
+VELOCITY = 10.0   # m/s, relative
+GAP = 1e-9        # m, smallest surface gap at the start
+DT = 50e-12
+SKIN = 1e-7
+
+_AGGREGATES: dict = {}
+
+
+def _rss_bytes(trim: bool = True) -> int:
+    """VmRSS [bytes]; first hands freed heap back to the OS (malloc_trim), so that memory freed
+    by the aggregate construction and reused by the Simulation does not hide its growth."""
+    if trim:
+        try:
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
+        except (OSError, AttributeError):
+            pass
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError("VmRSS not found in /proc/self/status")
+
+
+def collision_state(n_grains: int, seed: int = 1, material: Material | None = None):
+    """(x, v) of the benchmark collision, 2N grains; cached in memory per (N, seed)."""
+    from kernel.aggregate import build_aggregate
+    from kernel.collision import place_collision
+    from schemas.geometry import Shape
+
+    m = material or Material()
+    key = (int(n_grains), int(seed), m.model_dump_json())
+    if key not in _AGGREGATES:
+        semi = Shape(kind="sphere").semi_axes(n_grains, FILLING_FACTOR, m.radius)
+        spacing = 2 * m.radius - m.equilibrium_overlap
+        x1 = build_aggregate(semi, n_grains, m.radius, spacing, seed)
+        x2 = build_aggregate(semi, n_grains, m.radius, spacing, seed + 1)
+        x, v, _ = place_collision(x1, x2, (0, 0, 1), (0, 0, 1), VELOCITY, m.radius, GAP, 0.0)
+        _AGGREGATES[key] = (x, v)
+    x, v = _AGGREGATES[key]
+    return x.copy(), v.copy()
+
+
+def _stats(seconds, work):
+    rates = [work / s for s in seconds]
+    return statistics.median(rates), min(rates), max(rates)
+
+
+def _load_lammps():
+    """The lammps module with its MPI library (from the mpich wheel) loaded globally first."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if "lammps" not in sys.modules:
+        prefix = sys.prefix
+        # real shared objects only (libmpi.so in the wheel is a tiny linker stub)
+        cands = [p for p in glob.glob(os.path.join(prefix, "lib", "libmpi.so*"))
+                 + glob.glob(os.path.join(prefix, "lib*", "**", "libmpi.so*"), recursive=True)
+                 if os.path.isfile(p) and os.path.getsize(p) > 4096]
+        errors = []
+        for path in sorted(set(cands), key=len):
+            try:
+                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+                break
+            except OSError as e:
+                errors.append(f"{path}: {e}")
+        try:
+            import lammps  # noqa: F401
+        except ImportError as e:
+            raise RuntimeError(f"bench peer 'lammps': cannot import the lammps module ({e}); "
+                               "install it with: pip install 'lammps[mpi]'"
+                               + (f"; MPI load errors: {errors}" if errors else "")) from e
+    import lammps
+    try:
+        lmp = lammps.lammps(cmdargs=["-screen", "none", "-log", "none", "-nocite"])
+    except Exception as e:  # noqa: BLE001 - liblammps/libmpi load failures come in many types
+        raise RuntimeError(f"bench peer 'lammps': the lammps module imports but liblammps does "
+                           f"not start ({type(e).__name__}: {e}); is libmpi.so.12 loadable?") from e
+    if not lmp.has_style("pair", "granular"):
+        lmp.close()
+        raise RuntimeError("bench peer 'lammps': this LAMMPS build lacks pair_style granular")
+    return lmp
+
+
+def _write_data(path, x, v, m: Material):
+    n = len(x)
+    diameter = 2 * m.radius
+    density = m.mass / (4.0 / 3.0 * np.pi * m.radius**3)
+    lo = x.min(axis=0) - 2 * m.radius
+    hi = x.max(axis=0) + 2 * m.radius
+    with open(path, "w") as fh:
+        fh.write("dustcollide bench\n\n%d atoms\n1 atom types\n\n" % n)
+        for d, ax in enumerate("xyz"):
+            fh.write(f"{lo[d]:.17g} {hi[d]:.17g} {ax}lo {ax}hi\n")
+        fh.write("\nAtoms # sphere\n\n")
+        ids = np.arange(1, n + 1)
+        atoms = np.column_stack([ids, np.ones(n), np.full(n, diameter), np.full(n, density), x])
+        np.savetxt(fh, atoms, fmt=["%d", "%d", "%.17g", "%.17g", "%.17g", "%.17g", "%.17g"])
+        fh.write("\nVelocities\n\n")
+        vel = np.column_stack([ids, v, np.zeros((n, 3))])
+        np.savetxt(fh, vel, fmt=["%d"] + ["%.17g"] * 6)
+
+
+LAMMPS_PAIR = ("pair_coeff * * dmt 54.0e9 1.51106e16 0.17 0.025 damping viscoelastic "
+               "tangential mindlin NULL 1.0 0.88 rolling sds 1.25664 9.617e-9 0.00421 "
+               "twisting marshall")
+
+
+def _lammps_run(x, v, m: Material, steps: int, repeats: int):
+    lmp = _load_lammps()
+    try:
+        with tempfile.TemporaryDirectory(prefix="dustcollide-bench-") as tmp:
+            data = os.path.join(tmp, "grains.data")
+            _write_data(data, x, v, m)
+            for cmd in ["units si", "atom_style sphere", "atom_modify map array",
+                        "boundary s s s", "comm_modify vel yes", f"read_data {data}",
+                        "pair_style granular", LAMMPS_PAIR, "fix 1 all nve/sphere",
+                        f"timestep {DT:g}", f"neighbor {SKIN:g} bin",
+                        "neigh_modify delay 0 every 1 check yes", "thermo 0"]:
+                lmp.command(cmd)
+        rss0 = _rss_bytes()
+        lmp.command("run 1")  # set-up and first step, untimed
+        seconds = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            lmp.command(f"run {steps} pre no post no")
+            seconds.append(time.perf_counter() - t0)
+        rss1 = _rss_bytes()
+        nlocal = lmp.extract_global("nlocal")
+        vv = np.array(lmp.numpy.extract_atom("v")[:nlocal])
+        ww = np.array(lmp.numpy.extract_atom("omega")[:nlocal])
+        ke = 0.5 * m.mass * (vv**2).sum() + 0.5 * m.moment_of_inertia * (ww**2).sum()
+        return seconds, rss1 - rss0, float(ke), int(nlocal)
+    finally:
+        lmp.close()
+
+
+def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -> dict:
+    """Grain-steps per second of the benchmark collision (see the module docstring)."""
+    from kernel.integrate import Simulation
+
+    n_grains, steps, repeats = int(n_grains), int(steps), int(repeats)
+    if n_grains < 1 or steps < 1 or repeats < 1:
+        raise ValueError(f"bench: n_grains={n_grains}, steps={steps}, repeats={repeats}: "
+                         "expected positive integers")
+    if peer not in (None, "lammps"):
+        raise ValueError(f"bench: peer={peer!r}: expected None or 'lammps'")
+    m = Material()
+    x, v = collision_state(n_grains, seed, m)
+    n = len(x)
+
+    # compilation / cache load, on a tiny system of the same array types
+    t0 = time.perf_counter()
+    tiny = Simulation(m, np.array([[0.0, 0.0, 0.0], [2 * m.radius - m.equilibrium_overlap, 0, 0]]),
+                      np.zeros((2, 3)), dt=DT, skin=SKIN, threads=threads)
+    tiny.run(1)
+    compile_s = time.perf_counter() - t0
+    del tiny
+
+    rss0 = _rss_bytes()
+    t0 = time.perf_counter()
+    sim = Simulation(m, x, v, dt=DT, skin=SKIN, threads=threads)
+    sim.run(1)
+    setup_s = time.perf_counter() - t0
+    seconds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim.run(steps)
+        seconds.append(time.perf_counter() - t0)
+    rss1 = _rss_bytes()
+    arrays = sum(a.nbytes for a in vars(sim).values() if isinstance(a, np.ndarray))
+    med, lo, hi = _stats(seconds, n * steps)
+    out = {
+        "grains": n, "steps": steps, "repeats": repeats, "threads": int(threads),
+        "timing": "consecutive runs of one simulation",
+        "grain_steps_per_s": med, "grain_steps_per_s_min": lo, "grain_steps_per_s_max": hi,
+        "seconds": seconds,
+        "contacts": int(len(sim.contact_pairs()[0])),
+        "rebuilds": int(sim.rebuilds),
+        "kinetic_energy": sim.kinetic_energy(),
+        "rss_bytes_per_grain": (rss1 - rss0) / n,
+        "array_bytes_per_grain": arrays / n,
+        "compile_s": compile_s, "setup_s": setup_s,
+    }
+    del sim
+    if peer == "lammps":
+        pseconds, prss, pke, pn = _lammps_run(x, v, m, steps, repeats)
+        if pn != n:
+            raise RuntimeError(f"bench peer 'lammps': holds {pn} atoms after the runs, expected {n} "
+                               "(atoms lost)")
+        pmed, plo, phi = _stats(pseconds, n * steps)
+        out.update({"peer": "lammps", "peer_grain_steps_per_s": pmed, "peer_min": plo,
+                    "peer_max": phi, "peer_seconds": pseconds, "ratio": med / pmed,
+                    "peer_kinetic_energy": pke,
+                    "peer_rss_bytes_per_grain_during_run": prss / n})
+    return out
