@@ -12,7 +12,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["fragment_labels", "stoddard_labels", "fragment_sizes", "canonical_labels"]
+__all__ = ["contact_pairs", "fragment_labels", "stoddard_labels", "fragment_sizes", "canonical_labels"]
 
 
 def _as_positions(x) -> np.ndarray:
@@ -38,17 +38,24 @@ def canonical_labels(raw) -> np.ndarray:
     return new[inverse.ravel()]
 
 
+def contact_pairs(x, connect_distance: float) -> np.ndarray:
+    """Pairs (i, j), i < j, with |x_i − x_j| < connect_distance (strict), shape (M, 2)."""
+    x = _as_positions(x)
+    pairs = cKDTree(x).query_pairs(connect_distance, output_type="ndarray")
+    if pairs.size:
+        # query_pairs includes d == connect_distance; the contact criterion is strict.
+        d2 = np.sum((x[pairs[:, 0]] - x[pairs[:, 1]]) ** 2, axis=1)
+        pairs = pairs[d2 < connect_distance * connect_distance]
+    return pairs.reshape(-1, 2)
+
+
 def fragment_labels(x, connect_distance: float) -> np.ndarray:
     """Canonical fragment label per grain; grains i, j are connected iff |x_i − x_j| < connect_distance."""
     x = _as_positions(x)
     n = x.shape[0]
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    pairs = cKDTree(x).query_pairs(connect_distance, output_type="ndarray")
-    if pairs.size:
-        # query_pairs includes d == connect_distance; the contact criterion is strict.
-        d2 = np.sum((x[pairs[:, 0]] - x[pairs[:, 1]]) ** 2, axis=1)
-        pairs = pairs[d2 < connect_distance * connect_distance]
+    pairs = contact_pairs(x, connect_distance)
     graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, raw = connected_components(graph, directed=False)
     return canonical_labels(raw)

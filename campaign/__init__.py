@@ -1,0 +1,1 @@
+"""Orchestration of dustcollide: CLI, planning, database, scheduling, workers, reports."""

@@ -1,0 +1,284 @@
+"""The dustcollide command line (typer). Exit codes: 0 success, 1 some runs failed, 2 bad input."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from campaign.errors import UserError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Collisions of adhesive dust aggregates: campaigns, results, critical velocities.")
+
+DbOpt = typer.Option(None, "--db", help="database path or SQLAlchemy URL [default: $DUSTCOLLIDE_DB or ./dustcollide.sqlite]")
+JsonOpt = typer.Option(False, "--json", help="print one JSON document on stdout")
+WorkOpt = typer.Option(None, "--workdir", help="folder for run folders and the aggregate cache [default: next to the database]")
+
+
+class Executor(str, Enum):
+    local = "local"
+    slurm = "slurm"
+
+
+def _db(db: Optional[str]) -> str:
+    return db or os.environ.get("DUSTCOLLIDE_DB") or "dustcollide.sqlite"
+
+
+def _workroot(db: str, workdir: Optional[Path]) -> Path:
+    if workdir is not None:
+        return workdir.absolute()
+    if "://" not in db:
+        return Path(db).expanduser().absolute().parent / "dustcollide-runs"
+    return Path.cwd() / "dustcollide-runs"
+
+
+def _emit(data, as_json: bool, text: str = "") -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(data) + "\n")
+    elif text:
+        typer.echo(text)
+
+
+def _plan(spec_path: Path, db: str, workdir: Optional[Path]):
+    from campaign.db import Run, open_database, register
+    from campaign.plan import expand, load_spec
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+    spec = load_spec(spec_path)
+    runs = expand(spec)
+    engine = open_database(db)
+    camp, added = register(engine, spec, runs, _workroot(db, workdir))
+    with Session(engine) as s:
+        status = dict(s.execute(select(Run.key, Run.status).where(Run.campaign_id == camp.id)).all())
+    return spec, runs, engine, added, status
+
+
+@app.command()
+def plan(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optional[str] = DbOpt,
+         workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
+    """Validate the spec, register its runs as pending, print the plan and its cost."""
+    from campaign.plan import ASSUMED_GRAIN_STEPS_PER_S
+    db = _db(db)
+    cs, runs, _, added, status = _plan(spec, db, workdir)
+    gs = sum(r.grain_steps for r in runs)
+    data = {"campaign": cs.name, "grain_steps": gs, "added": added,
+            "estimated_cpu_hours": gs / ASSUMED_GRAIN_STEPS_PER_S / 3600,
+            "runs": [{"key": r.key, "geometry": r.geometry.slug, "velocity": r.velocity,
+                      "replica": r.replica, "grains": list(r.n_grains), "status": status[r.key]}
+                     for r in runs]}
+    lines = [f"campaign {cs.name}: {len(runs)} runs ({added} new), {gs:.3g} grain-steps, "
+             f"about {data['estimated_cpu_hours']:.3g} CPU-hours at {ASSUMED_GRAIN_STEPS_PER_S:.0e} grain-steps/s"]
+    lines += [f"  {r['key'][:12]}  {r['geometry']:<20} v={r['velocity']:<6g} replica={r['replica']} "
+              f"grains={r['grains']} {r['status']}" for r in data["runs"]]
+    _emit(data, as_json, "\n".join(lines))
+
+
+class _Progress:
+    """A rich progress bar over grain-steps, on stderr."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.bar = None
+
+    def start(self, total):
+        if self.enabled and total:
+            from rich.console import Console
+            from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
+                                       TimeRemainingColumn)
+            self.bar = Progress(TextColumn("runs"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                                console=Console(stderr=True))
+            self.bar.start()
+            self.task = self.bar.add_task("runs", total=total)
+
+    def advance(self, n):
+        if self.bar:
+            self.bar.advance(self.task, n)
+
+    def stop(self):
+        if self.bar:
+            self.bar.stop()
+
+
+def _execute(engine, db, workdir, campaigns, executor, workers, as_json, retry_limit):
+    from campaign.scheduler import execute
+    progress = _Progress(not as_json)
+    try:
+        counts = execute(engine, _workroot(db, workdir) / "aggregates", campaigns,
+                         executor.value, workers, retry_limit, progress)
+    except KeyboardInterrupt:
+        progress.stop()
+        typer.echo("interrupted: running runs keep their checkpoints; `dustcollide resume` finishes them",
+                   err=True)
+        raise typer.Exit(130)
+    finally:
+        progress.stop()
+    return counts
+
+
+def _finish(engine, counts, as_json):
+    from campaign.db import status_counts
+    data = {"ran": counts, "campaigns": status_counts(engine)}
+    text = f"done {counts['done']}, failed {counts['failed']}"
+    _emit(data, as_json, text)
+    if counts["failed"]:
+        raise typer.Exit(1)
+
+
+@app.command()
+def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optional[str] = DbOpt,
+        workers: int = typer.Option(1, "--workers", min=1, help="worker processes"),
+        executor: Executor = typer.Option(Executor.local, "--executor"),
+        workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
+    """Plan if needed, then run every run not yet done (done runs are skipped)."""
+    db = _db(db)
+    cs, _, engine, _, _ = _plan(spec, db, workdir)
+    counts = _execute(engine, db, workdir, [cs.name], executor, workers, as_json, 3)
+    _finish(engine, counts, as_json)
+
+
+@app.command()
+def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers", min=1),
+           executor: Executor = typer.Option(Executor.local, "--executor"),
+           campaign: Optional[str] = typer.Option(None, "--campaign"),
+           retry_limit: int = typer.Option(3, "--retry-limit", min=1, help="attempts per failed run"),
+           workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
+    """Finish interrupted, pending and failed runs from their checkpoints."""
+    from campaign.db import open_database
+    db = _db(db)
+    engine = open_database(db, create=False)
+    counts = _execute(engine, db, workdir, [campaign] if campaign else None, executor, workers,
+                      as_json, retry_limit)
+    _finish(engine, counts, as_json)
+
+
+@app.command()
+def status(db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
+    """Counts of runs by status per campaign."""
+    from campaign.db import STATUSES, open_database, status_counts
+    engine = open_database(_db(db), create=False)
+    data = status_counts(engine)
+    lines = [f"{name}: " + ", ".join(f"{c[k]} {k}" for k in STATUSES) for name, c in data.items()]
+    _emit({"campaigns": data}, as_json, "\n".join(lines) or "no campaigns")
+
+
+@app.command()
+def report(db: Optional[str] = DbOpt, campaign: Optional[str] = typer.Option(None, "--campaign"),
+           out: Optional[Path] = typer.Option(None, "--out", help="folder for report.md, report.json and figures"),
+           as_json: bool = JsonOpt):
+    """Growth-ratio table, v_fu and v_gr per geometry, fragment statistics."""
+    from campaign.db import open_database
+    from campaign.report import build_report, markdown, write_report
+    engine = open_database(_db(db), create=False)
+    rep = build_report(engine, campaign)
+    if out is not None:
+        write_report(rep, out)
+    _emit(rep, as_json, markdown(rep))
+
+
+_READ_ONLY = re.compile(r"^\s*(select|with|values|explain)\b", re.I)
+
+
+@app.command()
+def query(sql: str = typer.Argument(..., help="one read-only SQL statement"), db: Optional[str] = DbOpt,
+          csv: bool = typer.Option(False, "--csv"), as_json: bool = JsonOpt):
+    """Read-only SQL over the results (e.g. SELECT * FROM results)."""
+    import pandas as pd
+    from sqlalchemy import text
+    from sqlalchemy.exc import DBAPIError
+    from campaign.db import read_only_engine
+    if not _READ_ONLY.match(sql) or ";" in sql.strip().rstrip(";"):
+        raise UserError("query: expected one read-only statement (SELECT, WITH, VALUES or EXPLAIN)")
+    engine = read_only_engine(_db(db))
+    try:
+        with engine.connect() as conn:
+            df = pd.read_sql_query(text(sql), conn)
+    except DBAPIError as exc:
+        raise UserError(f"query: {str(exc.orig).splitlines()[0]}") from None
+    if as_json:
+        sys.stdout.write(df.to_json(orient="records") + "\n")
+    elif csv:
+        sys.stdout.write(df.to_csv(index=False))
+    else:
+        typer.echo(df.to_string(index=False) if len(df) else "(no rows)")
+
+
+class Target(str, Enum):
+    grain = "grain"
+    flat = "flat"
+
+
+@app.command()
+def pair(velocity: float = typer.Option(..., "--velocity", help="relative speed [m/s]"),
+         target: Target = typer.Option(Target.grain, "--target"),
+         dt: float = typer.Option(50e-12, "--dt", help="time step [s]"), as_json: bool = JsonOpt):
+    """Two grains head-on (or a grain on an immobile flat): stuck, restitution, contact time."""
+    from kernel.integrate import check_time_step
+    from kernel.pair import grain_flat, grain_grain
+    from schemas import Material
+    if not (velocity > 0 and velocity < 1e4):
+        raise UserError(f"--velocity {velocity}: expected a positive speed in m/s")
+    m = Material()
+    try:
+        check_time_step(m, dt)
+    except ValueError as exc:
+        raise UserError(f"--dt: {exc}") from None
+    res = (grain_flat if target is Target.flat else grain_grain)(m, velocity, dt=dt).as_dict()
+    res["target"] = target.value
+    text = (f"v = {velocity:g} m/s on {target.value}: " +
+            ("stuck" if res["stuck"] else f"bounced, restitution {res['restitution']:.4f}, "
+                                          f"contact time {res['contact_time'] * 1e9:.2f} ns"))
+    if res["contact_time"] == float("inf"):
+        res["contact_time"] = None
+    _emit(res, as_json, text)
+
+
+@app.command()
+def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per aggregate"),
+          steps: int = typer.Option(1000, "--steps", min=1),
+          threads: int = typer.Option(1, "--threads", min=1),
+          repeats: int = typer.Option(3, "--repeats", min=1),
+          peer: Optional[str] = typer.Option(None, "--peer", help="lammps: the same system in LAMMPS"),
+          as_json: bool = JsonOpt):
+    """Kernel throughput in grain-steps per second (sph-sph at 10 m/s), optionally against LAMMPS."""
+    from kernel.bench import bench as run_bench
+    if peer not in (None, "lammps"):
+        raise UserError(f"--peer {peer!r}: expected 'lammps'")
+    try:
+        res = run_bench(n_grains=grains, steps=steps, threads=threads, peer=peer, repeats=repeats)
+    except RuntimeError as exc:
+        raise UserError(f"bench: {exc}") from None
+    text = (f"{res['grains']} grains, {res['steps']} steps, {res['threads']} thread(s): "
+            f"{res['grain_steps_per_s']:.3g} grain-steps/s (min {res['grain_steps_per_s_min']:.3g}, "
+            f"max {res['grain_steps_per_s_max']:.3g})")
+    if peer:
+        text += f"\nLAMMPS: {res['peer_grain_steps_per_s']:.3g} grain-steps/s; ratio {res['ratio']:.2f}"
+    _emit(res, as_json, text)
+
+
+def main() -> None:
+    try:
+        app(standalone_mode=False)
+    except UserError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except Exception as exc:
+        # typer's Exit/Abort and click's usage errors (typer may vendor click: no import here)
+        if hasattr(exc, "format_message"):
+            typer.echo(f"error: {exc.format_message()}", err=True)
+            sys.exit(getattr(exc, "exit_code", 2) or 2)
+        if type(exc).__name__ in ("Exit", "Abort"):
+            sys.exit(getattr(exc, "exit_code", 130))
+        raise
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,287 @@
+"""The result database: SQLAlchemy 2 typed ORM; SQLite (WAL, busy timeout) by default.
+
+Only the driver writes. Each finished run is ingested in one transaction.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Optional
+
+from sqlalchemy import (JSON, Float, ForeignKey, Integer, String, Text, create_engine, event,
+                        inspect, select, text)
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
+
+from campaign.errors import UserError
+
+SCHEMA_VERSION = 1
+STATUSES = ("pending", "running", "done", "failed", "interrupted")
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Meta(Base):
+    __tablename__ = "meta"
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[str] = mapped_column(Text)
+
+
+class Campaign(Base):
+    __tablename__ = "campaigns"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    spec_hash: Mapped[str] = mapped_column(String(64))
+    spec_json: Mapped[str] = mapped_column(Text)
+    created: Mapped[str] = mapped_column(String(40))
+    runs: Mapped[list["Run"]] = relationship(back_populates="campaign")
+
+
+class Run(Base):
+    __tablename__ = "runs"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    key: Mapped[str] = mapped_column(String(64), unique=True)
+    campaign_id: Mapped[int] = mapped_column(ForeignKey("campaigns.id"), index=True)
+    geometry: Mapped[str] = mapped_column(String(100))
+    velocity: Mapped[float] = mapped_column(Float)
+    replica: Mapped[int] = mapped_column(Integer)
+    seed: Mapped[int] = mapped_column(Integer)
+    n_grains_1: Mapped[int] = mapped_column(Integer)
+    n_grains_2: Mapped[int] = mapped_column(Integer)
+    grain_steps: Mapped[int] = mapped_column(Integer)
+    spec_json: Mapped[str] = mapped_column(Text)
+    spec_hash: Mapped[str] = mapped_column(String(64))
+    status: Mapped[str] = mapped_column(String(20), default="pending", index=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    started: Mapped[Optional[str]] = mapped_column(String(40))
+    finished: Mapped[Optional[str]] = mapped_column(String(40))
+    wall_s: Mapped[Optional[float]] = mapped_column(Float)
+    grain_steps_per_s: Mapped[Optional[float]] = mapped_column(Float)
+    error: Mapped[Optional[str]] = mapped_column(Text)
+    workdir: Mapped[Optional[str]] = mapped_column(Text)
+    lease_owner: Mapped[Optional[str]] = mapped_column(String(200))
+    lease_expires: Mapped[Optional[float]] = mapped_column(Float)
+    provenance: Mapped[Optional[dict]] = mapped_column(JSON)
+    campaign: Mapped[Campaign] = relationship(back_populates="runs")
+    outcome: Mapped[Optional["Outcome"]] = relationship(back_populates="run", cascade="all, delete-orphan")
+
+
+class Outcome(Base):
+    __tablename__ = "outcomes"
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), primary_key=True)
+    n1: Mapped[int] = mapped_column(Integer)
+    n_reference: Mapped[int] = mapped_column(Integer)
+    growth_ratio: Mapped[float] = mapped_column(Float)
+    n_fragments: Mapped[int] = mapped_column(Integer)
+    n_monomers: Mapped[int] = mapped_column(Integer)
+    monomer_mass: Mapped[int] = mapped_column(Integer)
+    large_fragment_mass: Mapped[int] = mapped_column(Integer)
+    tau_small: Mapped[Optional[float]] = mapped_column(Float)
+    tau_large: Mapped[Optional[float]] = mapped_column(Float)
+    steps: Mapped[int] = mapped_column(Integer)
+    simulated_time: Mapped[float] = mapped_column(Float)
+    early_stopped: Mapped[bool] = mapped_column(Integer)
+    max_overlap: Mapped[float] = mapped_column(Float)
+    detail: Mapped[dict] = mapped_column(JSON)
+    run: Mapped[Run] = relationship(back_populates="outcome")
+
+
+class FragmentSize(Base):
+    __tablename__ = "fragment_sizes"
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), primary_key=True)
+    size: Mapped[int] = mapped_column(Integer, primary_key=True)
+    count: Mapped[int] = mapped_column(Integer)
+
+
+class MonomerAngle(Base):
+    __tablename__ = "monomer_angles"
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), primary_key=True)
+    bin: Mapped[int] = mapped_column(Integer, primary_key=True)
+    theta_lo: Mapped[float] = mapped_column(Float)
+    theta_hi: Mapped[float] = mapped_column(Float)
+    count: Mapped[int] = mapped_column(Integer)
+
+
+class TimeSeries(Base):
+    __tablename__ = "timeseries"
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), primary_key=True)
+    step: Mapped[int] = mapped_column(Integer, primary_key=True)
+    time: Mapped[float] = mapped_column(Float)
+    n1: Mapped[int] = mapped_column(Integer)
+    n_fragments: Mapped[int] = mapped_column(Integer)
+    n_contacts: Mapped[int] = mapped_column(Integer)
+    kinetic_energy: Mapped[float] = mapped_column(Float)
+
+
+RESULTS_VIEW = """
+CREATE VIEW results AS
+SELECT c.name AS campaign, r.key AS key, r.geometry AS geometry, r.velocity AS velocity,
+       r.replica AS replica, r.seed AS seed, r.status AS status, r.attempts AS attempts,
+       r.n_grains_1 AS n_grains_1, r.n_grains_2 AS n_grains_2,
+       o.n1 AS n1, o.growth_ratio AS growth_ratio, o.n_fragments AS n_fragments,
+       o.n_monomers AS n_monomers, o.monomer_mass AS monomer_mass,
+       o.large_fragment_mass AS large_fragment_mass, o.tau_small AS tau_small,
+       o.tau_large AS tau_large, o.simulated_time AS simulated_time,
+       o.early_stopped AS early_stopped, r.wall_s AS wall_s,
+       r.grain_steps_per_s AS grain_steps_per_s, r.error AS error, r.workdir AS workdir
+FROM runs r JOIN campaigns c ON c.id = r.campaign_id
+LEFT JOIN outcomes o ON o.run_id = r.id
+"""
+
+
+def now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def database_url(db: str) -> str:
+    return db if "://" in db else f"sqlite:///{Path(db).expanduser().absolute()}"
+
+
+def _sqlite_pragmas(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn, _record):
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA busy_timeout = 30000")
+        cur.execute("PRAGMA journal_mode = WAL")
+        cur.execute("PRAGMA foreign_keys = ON")
+        cur.close()
+
+
+def open_database(db: str, create: bool = True) -> Engine:
+    """Open (and if asked create) the database; refuse one of another schema version."""
+    url = database_url(db)
+    if url.startswith("sqlite:///"):
+        path = Path(url.removeprefix("sqlite:///"))
+        if not create and not path.exists():
+            raise UserError(f"{path}: no such database (run `dustcollide plan` or `run` first)")
+        if create and not path.parent.is_dir():
+            raise UserError(f"{path.parent}: database folder does not exist")
+        if create and not path.exists() and not os.access(path.parent, os.W_OK):
+            raise UserError(f"{path.parent}: database folder is not writable")
+    engine = create_engine(url)
+    if url.startswith("sqlite"):
+        _sqlite_pragmas(engine)
+    try:
+        with engine.connect() as conn:
+            tables = inspect(conn).get_table_names()
+            if "meta" in tables:
+                row = conn.execute(text("SELECT value FROM meta WHERE key='schema_version'")).first()
+                version = int(row[0]) if row else 0
+                if version != SCHEMA_VERSION:
+                    raise UserError(f"{db}: database schema version {version}, this dustcollide "
+                                    f"reads version {SCHEMA_VERSION} (use a matching dustcollide)")
+            elif tables:
+                raise UserError(f"{db}: not a dustcollide database (tables {tables[:3]}...)")
+            elif create:
+                _create(engine)
+            else:
+                raise UserError(f"{db}: empty database (run `dustcollide plan` or `run` first)")
+    except OperationalError as exc:
+        raise UserError(f"{db}: cannot open database: {exc.orig}") from None
+    return engine
+
+
+def _create(engine: Engine) -> None:
+    Base.metadata.create_all(engine)
+    with Session(engine) as s, s.begin():
+        s.add(Meta(key="schema_version", value=str(SCHEMA_VERSION)))
+        s.execute(text(RESULTS_VIEW))
+
+
+def register(engine: Engine, spec, runs, workroot: Path) -> tuple[Campaign, int]:
+    """Insert the campaign and any of its runs not yet known; planning twice adds nothing."""
+    with Session(engine, expire_on_commit=False) as s, s.begin():
+        camp = s.scalar(select(Campaign).where(Campaign.name == spec.name))
+        if camp is None:
+            camp = Campaign(name=spec.name, spec_hash=spec.spec_hash,
+                            spec_json=spec.model_dump_json(), created=now())
+            s.add(camp)
+            s.flush()
+        elif camp.spec_hash != spec.spec_hash:
+            camp.spec_hash, camp.spec_json = spec.spec_hash, spec.model_dump_json()
+        known = set(s.scalars(select(Run.key).where(Run.campaign_id == camp.id)))
+        added = 0
+        for r in runs:
+            key = r.key
+            if key in known:
+                continue
+            s.add(Run(key=key, campaign_id=camp.id, geometry=r.geometry.slug, velocity=r.velocity,
+                      replica=r.replica, seed=r.seed, n_grains_1=r.n_grains[0],
+                      n_grains_2=r.n_grains[1], grain_steps=r.grain_steps,
+                      spec_json=r.model_dump_json(), spec_hash=spec.spec_hash, status="pending",
+                      attempts=0, workdir=str(workroot / spec.name / key[:16])))
+            added += 1
+    return camp, added
+
+
+def ingest(engine: Engine, run_key: str, outcome) -> None:
+    """Store one finished run's outcome, in one transaction."""
+    with Session(engine) as s, s.begin():
+        run = s.scalar(select(Run).where(Run.key == run_key))
+        if run.outcome is not None:
+            s.delete(run.outcome)
+            for table in (FragmentSize, MonomerAngle, TimeSeries):
+                s.query(table).filter(table.run_id == run.id).delete()
+            s.flush()
+        taus = list(outcome.tau.values())
+        run.outcome = Outcome(
+            n1=outcome.n1, n_reference=outcome.n_reference, growth_ratio=outcome.growth_ratio,
+            n_fragments=outcome.n_fragments, n_monomers=outcome.n_monomers,
+            monomer_mass=outcome.monomer_mass, large_fragment_mass=outcome.large_fragment_mass,
+            tau_small=taus[0] if taus else None, tau_large=taus[1] if len(taus) > 1 else None,
+            steps=outcome.steps, simulated_time=outcome.simulated_time,
+            early_stopped=int(outcome.early_stopped), max_overlap=outcome.max_overlap,
+            detail={"tau": outcome.tau, "aggregates": outcome.aggregates,
+                    "largest_fragment_origins": outcome.largest_fragment_origins})
+        s.add_all(FragmentSize(run_id=run.id, size=k, count=v) for k, v in outcome.size_counts.items())
+        edges, counts = outcome.monomer_angles["edges_deg"], outcome.monomer_angles["counts"]
+        s.add_all(MonomerAngle(run_id=run.id, bin=b, theta_lo=edges[b], theta_hi=edges[b + 1],
+                               count=int(counts[b])) for b in range(len(counts)))
+        s.add_all(TimeSeries(run_id=run.id, step=int(row["step"]), time=row["time"], n1=int(row["n1"]),
+                             n_fragments=int(row["n_fragments"]), n_contacts=int(row["n_contacts"]),
+                             kinetic_energy=row["kinetic_energy"]) for row in outcome.timeseries)
+        run.status = "done"
+        run.finished = now()
+        run.error = None
+        run.wall_s = outcome.wall_s
+        run.grain_steps_per_s = outcome.grain_steps_per_s
+        run.provenance = outcome.provenance
+        run.lease_owner = None
+        run.lease_expires = None
+
+
+def status_counts(engine: Engine) -> dict:
+    with Session(engine) as s:
+        rows = s.execute(text("SELECT c.name, r.status, COUNT(*) FROM runs r JOIN campaigns c "
+                              "ON c.id = r.campaign_id GROUP BY c.name, r.status")).all()
+        names = s.scalars(select(Campaign.name)).all()
+    out = {n: {k: 0 for k in STATUSES} for n in names}
+    for name, status, count in rows:
+        out[name][status] = count
+    return out
+
+
+def read_only_engine(db: str) -> Engine:
+    """An engine that cannot write: SQLite opened with mode=ro; elsewhere read-only transactions."""
+    url = database_url(db)
+    if url.startswith("sqlite:///"):
+        path = Path(url.removeprefix("sqlite:///"))
+        if not path.exists():
+            raise UserError(f"{path}: no such database")
+        engine = create_engine("sqlite://", creator=lambda: _sqlite_ro(path))
+    else:
+        engine = create_engine(url, execution_options={"postgresql_readonly": True})
+    return engine
+
+
+def _sqlite_ro(path: Path):
+    import sqlite3
+    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+    conn.execute("PRAGMA query_only = ON")
+    return conn

@@ -1,0 +1,160 @@
+"""One run in its own folder: build or load the aggregates, collide, checkpoint, write the outcome.
+
+A run folder holds spec.json, checkpoint.npz + timeseries.json (the last good state) and, when
+finished, outcome.json. Every file is written to a temporary name and renamed, so a kill at any
+moment leaves either the old or the new file, never half of one. Workers never open the database.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from campaign.provenance import provenance
+from kernel.aggregate import cached_aggregate
+from kernel.collision import place_collision
+from kernel.fragments import fragment_labels
+from kernel.integrate import NumericalFailure, Simulation
+from kernel.observables import CollisionObservables
+from schemas.campaign import RunOutcome, RunSpec
+
+# θ = 0 along −x: the paper's "motion to the left" (aggregate 1 starts on the left, moving +x)
+ANGLE_AXIS = np.array([-1.0, 0.0, 0.0])
+
+
+class RunFailed(RuntimeError):
+    """A run that cannot finish: numerical failure, or an unreadable run file."""
+
+
+def write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_outcome(path: Path) -> RunOutcome:
+    try:
+        return RunOutcome.model_validate_json(path.read_text())
+    except (ValueError, OSError) as exc:
+        raise RunFailed(f"{path}: corrupted outcome file ({str(exc).splitlines()[0]})") from None
+
+
+def _row(sim, connect):
+    labels = fragment_labels(sim.x, connect)
+    sizes = np.bincount(labels)
+    return {"step": sim.step, "time": sim.time, "n1": int(sizes.max()), "n_fragments": len(sizes),
+            "n_contacts": len(sim.contact_pairs()[0]), "kinetic_energy": sim.kinetic_energy()}
+
+
+def _settled(rows, window):
+    """N1 and the fragment count unchanged over the last `window` seconds."""
+    last = rows[-1]
+    if last["time"] - rows[0]["time"] < window:
+        return False
+    for row in reversed(rows):
+        if (row["n1"], row["n_fragments"]) != (last["n1"], last["n_fragments"]):
+            return False
+        if last["time"] - row["time"] >= window:
+            return True
+    return False
+
+
+def setup_collision(spec: RunSpec, cache_dir, threads=1):
+    material = spec.material
+    bodies, reports = [], []
+    for k, agg in enumerate(spec.geometry.aggregates):
+        semi = agg.shape.semi_axes(spec.n_grains[k], spec.filling_factors[k], material.radius)
+        x, report = cached_aggregate(cache_dir, semi, spec.n_grains[k], material, spec.seeds[k],
+                                     spec.relaxation, threads=threads)
+        bodies.append(x)
+        reports.append({"shape": agg.shape.model_dump(), "semi_axes": list(semi),
+                        "orientation": list(agg.orientation.axis), "seed": spec.seeds[k],
+                        "relaxation": report})
+    a1, a2 = (a.orientation.axis for a in spec.geometry.aggregates)
+    x, v, origin = place_collision(bodies[0], bodies[1], a1, a2, spec.velocity, material.radius,
+                                   spec.run.gap, spec.geometry.impact_parameter)
+    return x, v, origin, reports
+
+
+def run_one(spec_json: str, workdir: str, cache_dir: str, threads: int = 1) -> str:
+    """Run (or finish) one run; returns the path of its outcome.json."""
+    spec = RunSpec.model_validate_json(spec_json)
+    wd = Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
+    outcome_path = wd / "outcome.json"
+    if outcome_path.exists():
+        read_outcome(outcome_path)
+        return str(outcome_path)
+    spec_path = wd / "spec.json"
+    if not spec_path.exists():
+        write_atomic(spec_path, spec_json)
+    material, control = spec.material, spec.run
+    x, v, origin, reports = setup_collision(spec, cache_dir, threads)
+    sim = Simulation(material, x, v, dt=control.dt, skin=control.skin, threads=threads)
+    connect = spec.analysis.connect_distance or 2 * material.radius
+    ckpt, ts_path = wd / "checkpoint.npz", wd / "timeseries.json"
+    if ckpt.exists():
+        try:
+            sim.load_checkpoint(ckpt)
+            rows = [r for r in json.loads(ts_path.read_text()) if r["step"] <= sim.step]
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+            raise RunFailed(f"{ckpt}: corrupted checkpoint ({exc})") from None
+    else:
+        rows = [_row(sim, connect)]
+    total = control.total_steps
+    out_every, ck_every = control.steps(control.output_interval), control.steps(control.checkpoint_interval)
+    early = False
+    t0, step0 = time.perf_counter(), sim.step
+    try:
+        while sim.step < total:
+            target = min(total, (sim.step // out_every + 1) * out_every)
+            sim.run(target - sim.step)
+            rows.append(_row(sim, connect))
+            if control.early_stop.enabled and _settled(rows, control.early_stop.window):
+                early = True
+                break
+            if sim.step % ck_every == 0 and sim.step < total:
+                # time series first: a kill between the two leaves rows that resume discards
+                write_atomic(ts_path, json.dumps(rows))
+                sim.save_checkpoint(ckpt)
+    except NumericalFailure as exc:
+        raise RunFailed(f"numerical failure: {exc}") from None
+    wall = time.perf_counter() - t0
+    n_ref = max(spec.n_grains)  # the paper's N: grains of one initial aggregate (the larger one)
+    a = spec.analysis
+    obs = CollisionObservables(n_ref, large_fraction=a.large_fraction, angle_bins=a.angle_bins,
+                               angle_normalisation=a.angle_normalisation, tau_ranges=a.tau_ranges,
+                               connect_distance=connect).compute(sim.x, sim.v, origin, ANGLE_AXIS)
+    d = obs.as_dict()
+    outcome = RunOutcome(
+        key=spec.key, n1=d["n1"], n_reference=n_ref, growth_ratio=d["growth_ratio"],
+        n_fragments=d["n_fragments"], n_monomers=d["n_monomers"], monomer_mass=d["monomer_mass"],
+        large_fragment_mass=d["large_fragment_mass"], tau=d["tau"],
+        size_counts={int(k): v for k, v in d["size_counts"].items()},
+        monomer_angles={"edges_deg": d["monomer_angle_histogram"]["edges_deg"],
+                        "counts": d["monomer_angle_histogram"]["counts"]},
+        largest_fragment_origins=[tuple(c) for c in d["origin_counts"][:10]],
+        timeseries=rows, steps=sim.step, simulated_time=sim.time, early_stopped=early,
+        max_overlap=sim.max_overlap, wall_s=wall,
+        grain_steps_per_s=sim.n * (sim.step - step0) / wall if wall > 0 else 0.0,
+        aggregates=reports, provenance={**provenance(), "seeds": list(spec.seeds),
+                                        "threads": threads})
+    fd, tmp = tempfile.mkstemp(dir=wd, prefix=".final-", suffix=".npz")
+    with os.fdopen(fd, "wb") as fh:
+        np.savez_compressed(fh, x=sim.x, v=sim.v, origin=origin, labels=obs.labels)
+    os.replace(tmp, wd / "final.npz")
+    write_atomic(outcome_path, outcome.model_dump_json())
+    return str(outcome_path)

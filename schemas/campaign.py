@@ -1,0 +1,181 @@
+"""Campaign specs (what a user writes in YAML), the runs they expand to, and run outcomes."""
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Literal, Optional, Union
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from schemas.geometry import FillingFactor, Geometry, GrainCount, preset
+from schemas.material import Material, material_preset
+from schemas.relaxation import RelaxationProtocol
+
+_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def canonical_json(data) -> str:
+    return json.dumps(data, sort_keys=True, separators=(",", ":"))
+
+
+def sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class MaterialChoice(BaseModel):
+    """A named preset with overrides of any of its fields."""
+    model_config = _CONFIG
+    preset: str = "silica-0.76um"
+    overrides: dict[str, Union[float, bool, str]] = Field(default_factory=dict)
+
+    def material(self) -> Material:
+        return material_preset(self.preset, **self.overrides)
+
+
+class AggregateDefaults(BaseModel):
+    model_config = _CONFIG
+    n_grains: GrainCount = 20_000
+    filling_factor: FillingFactor = 0.24
+    seed: int = Field(1, ge=0, description="base seed; each replica and aggregate slot derives its own")
+
+
+class EarlyStop(BaseModel):
+    """Stop once N1 and the fragment count have not changed for `window` seconds (off by default)."""
+    model_config = _CONFIG
+    enabled: bool = False
+    window: float = Field(20e-6, gt=0)
+
+
+class RunControl(BaseModel):
+    model_config = _CONFIG
+    dt: float = Field(50e-12, gt=0, description="time step [s]")
+    duration: float = Field(200e-6, gt=0, description="simulated time after contact set-up [s]")
+    checkpoint_interval: float = Field(10e-6, gt=0, description="simulated time between checkpoints [s]")
+    output_interval: float = Field(1e-6, gt=0, description="simulated time between time-series rows [s]")
+    gap: float = Field(10e-9, gt=0, description="initial surface gap between the aggregates [m]")
+    skin: float = Field(1e-7, gt=0, description="neighbour-list skin [m]")
+    early_stop: EarlyStop = EarlyStop()
+
+    @model_validator(mode="after")
+    def _duration_covers_a_step(self):
+        if self.duration < self.dt:
+            raise ValueError(f"duration {self.duration:g} s is shorter than one time step dt={self.dt:g} s")
+        return self
+
+    def steps(self, interval: float) -> int:
+        return max(1, int(round(interval / self.dt)))
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps(self.duration)
+
+
+class Analysis(BaseModel):
+    model_config = _CONFIG
+    connect_distance: Optional[float] = Field(None, gt=0, description="fragment connectivity [m]; default 2r")
+    large_fraction: float = Field(0.01, gt=0, le=1)
+    angle_bins: int = Field(18, ge=1)
+    angle_normalisation: Literal["per-bin", "per-solid-angle"] = "per-bin"
+    tau_ranges: tuple[tuple[int, int], ...] = ((1, 10), (10, 100))
+
+
+class CampaignSpec(BaseModel):
+    model_config = _CONFIG
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = ""
+    material: MaterialChoice = MaterialChoice()
+    aggregates: AggregateDefaults = AggregateDefaults()
+    relaxation: RelaxationProtocol = RelaxationProtocol()
+    geometries: list[Union[str, Geometry]] = Field(min_length=1)
+    velocities: list[float] = Field(min_length=1, description="relative speeds v [m/s]")
+    replicas: int = Field(1, ge=1)
+    run: RunControl = RunControl()
+    analysis: Analysis = Analysis()
+
+    @field_validator("geometries")
+    @classmethod
+    def _known_geometries(cls, v):
+        out = [preset(g) if isinstance(g, str) else g for g in v]
+        slugs = [g.slug for g in out]
+        if len(set(slugs)) != len(slugs):
+            raise ValueError(f"geometry slugs repeat: {slugs}")
+        return out
+
+    @field_validator("velocities")
+    @classmethod
+    def _positive_velocities(cls, v):
+        for x in v:
+            if not x > 0:
+                raise ValueError(f"velocity {x} m/s: expected a positive relative speed")
+        if len(set(v)) != len(v):
+            raise ValueError("velocities repeat")
+        return v
+
+    @model_validator(mode="after")
+    def _time_step_resolves_contacts(self):
+        limit = 0.1 * self.material.material().normal_period
+        if self.run.dt > limit:
+            raise ValueError(f"run.dt={self.run.dt:g} s: expected at most a tenth of the contact "
+                             f"period ({limit:g} s)")
+        if self.relaxation.dt > limit:
+            raise ValueError(f"relaxation.dt={self.relaxation.dt:g} s: expected at most {limit:g} s")
+        return self
+
+    @property
+    def spec_hash(self) -> str:
+        return sha256(canonical_json(self.model_dump(mode="json")))
+
+
+class RunSpec(BaseModel):
+    """Everything one run needs; its key is the hash of its canonical JSON plus the kernel version."""
+    model_config = _CONFIG
+    campaign: str
+    geometry: Geometry
+    velocity: float
+    replica: int
+    seeds: tuple[int, int]
+    n_grains: tuple[int, int]
+    filling_factors: tuple[float, float]
+    material: Material
+    relaxation: RelaxationProtocol
+    run: RunControl
+    analysis: Analysis
+    kernel_version: str
+
+    @property
+    def key(self) -> str:
+        return sha256(canonical_json(self.model_dump(mode="json")))
+
+    @property
+    def seed(self) -> int:
+        return self.seeds[0]
+
+    @property
+    def grain_steps(self) -> int:
+        return sum(self.n_grains) * self.run.total_steps
+
+
+class RunOutcome(BaseModel):
+    """What a worker writes as outcome.json and the driver ingests."""
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=True)
+    key: str
+    n1: int
+    n_reference: int
+    growth_ratio: float
+    n_fragments: int
+    n_monomers: int
+    monomer_mass: int
+    large_fragment_mass: int
+    tau: dict[str, Optional[float]]
+    size_counts: dict[int, int]
+    monomer_angles: dict[str, list[float]]
+    largest_fragment_origins: list[tuple[int, int]]
+    timeseries: list[dict[str, float]]
+    steps: int
+    simulated_time: float
+    early_stopped: bool
+    max_overlap: float
+    wall_s: float
+    grain_steps_per_s: float
+    aggregates: list[dict]
+    provenance: dict

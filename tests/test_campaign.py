@@ -1,0 +1,127 @@
+"""The smoke campaign end to end through the CLI: real SQLite file, real worker processes."""
+import json
+import os
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = ROOT / "campaigns" / "smoke.yaml"
+CLI = [sys.executable, "-m", "campaign.cli"]
+
+
+def cli(*args, db, check=True, **kw):
+    res = subprocess.run([*CLI, *map(str, args), "--db", str(db)], capture_output=True, text=True,
+                         cwd=db.parent, **kw)
+    if check and res.returncode != 0:
+        raise AssertionError(f"{args}: exit {res.returncode}\n{res.stdout}\n{res.stderr}")
+    return res
+
+
+def results(db):
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT geometry, velocity, replica, status, n1, growth_ratio, n_fragments, "
+                       "n_monomers FROM results ORDER BY geometry, velocity, replica").fetchall()
+    sizes = con.execute("SELECT r.geometry, r.velocity, f.size, f.count FROM fragment_sizes f "
+                        "JOIN runs r ON r.id = f.run_id ORDER BY 1, 2, 3").fetchall()
+    con.close()
+    return rows, sizes
+
+
+@pytest.fixture(scope="module")
+def smoke_db(tmp_path_factory):
+    """One uninterrupted smoke campaign, shared by the contract tests."""
+    db = tmp_path_factory.mktemp("smoke") / "dustcollide.sqlite"
+    cli("run", SMOKE, "--workers", "2", db=db)
+    return db
+
+
+def test_smoke_campaign_runs_every_run(smoke_db):
+    rows, sizes = results(smoke_db)
+    assert len(rows) == 6 and all(r[3] == "done" for r in rows)
+    for geometry, velocity, _, _, n1, gr, nf, nm in rows:
+        assert 1 <= n1 <= 80 and gr == pytest.approx(n1 / 40)
+    # fragment sizes weighted by size account for every grain of every run
+    per_run = {}
+    for g, v, size, count in sizes:
+        per_run[(g, v)] = per_run.get((g, v), 0) + size * count
+    assert set(per_run.values()) == {80}
+
+
+def test_run_twice_runs_nothing(smoke_db):
+    before = smoke_db.read_bytes()
+    out = json.loads(cli("run", SMOKE, "--json", db=smoke_db).stdout)
+    assert out["ran"] == {"done": 0, "failed": 0, "interrupted": 0}
+    assert results(smoke_db) == results(smoke_db)
+
+
+def test_plan_status_report_query_contracts(smoke_db):
+    plan = json.loads(cli("plan", SMOKE, "--json", db=smoke_db).stdout)
+    assert plan["campaign"] == "smoke" and plan["grain_steps"] == 6 * 80 * 20000
+    assert {r["geometry"] for r in plan["runs"]} == {"sph-sph", "c-par-v"}
+    for r in plan["runs"]:
+        assert set(r) >= {"key", "geometry", "velocity", "replica", "grains", "status"}
+        assert r["grains"] == [40, 40] and r["status"] == "done" and len(r["key"]) == 64
+    status = json.loads(cli("status", "--json", db=smoke_db).stdout)
+    assert status == {"campaigns": {"smoke": {"pending": 0, "running": 0, "done": 6, "failed": 0,
+                                              "interrupted": 0}}}
+    rep = json.loads(cli("report", "--json", db=smoke_db).stdout)
+    assert rep["campaign"] == "smoke"
+    rows = json.loads(cli("query", "SELECT geometry, velocity, growth_ratio FROM results", "--json",
+                          db=smoke_db).stdout)
+    assert len(rows) == 6
+    for g in ("sph-sph", "c-par-v"):
+        entry = rep["geometries"][g]
+        assert set(entry) >= {"v_fu", "v_gr", "v_fu_bound", "v_gr_bound", "growth_ratio"}
+        # the report's curve is the database's, not its own
+        db_curve = {f"{r['velocity']:g}": r["growth_ratio"] for r in rows if r["geometry"] == g}
+        assert entry["growth_ratio"] == pytest.approx(db_curve)
+        for name in ("v_fu", "v_gr"):
+            assert (entry[name] is None) != (entry[f"{name}_bound"] is None)
+
+
+def test_same_spec_same_outcomes(smoke_db, tmp_path):
+    db = tmp_path / "again.sqlite"
+    shutil.copytree(smoke_db.parent / "dustcollide-runs" / "aggregates",
+                    tmp_path / "dustcollide-runs" / "aggregates")
+    cli("run", SMOKE, "--workers", "1", db=db)
+    assert results(db) == results(smoke_db)
+
+
+def test_kill_driver_then_resume(smoke_db, tmp_path):
+    """SIGKILL the driver mid-campaign; resume ends with every run done once, same outcomes."""
+    db = tmp_path / "killed.sqlite"
+    proc = subprocess.Popen([*CLI, "run", str(SMOKE), "--workers", "2", "--db", str(db)],
+                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    # kill once at least one run is done and others are still to do
+    while time.time() < deadline:
+        time.sleep(0.2)
+        if db.exists():
+            try:
+                con = sqlite3.connect(db, timeout=5)
+                done = con.execute("SELECT COUNT(*) FROM runs WHERE status='done'").fetchone()[0]
+                con.close()
+            except sqlite3.OperationalError:
+                continue
+            if done >= 1:
+                break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    con = sqlite3.connect(db)
+    assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    con.close()
+    cli("resume", db=db)
+    rows, sizes = results(db)
+    assert [r[3] for r in rows] == ["done"] * 6
+    assert (rows, sizes) == results(smoke_db)
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT COUNT(*) FROM outcomes").fetchone()[0] == 6
+    assert not list(tmp_path.rglob(".outcome.json-*"))
+    con.close()
