@@ -168,18 +168,43 @@ def status(db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
     _emit({"campaigns": data}, as_json, "\n".join(lines) or "no campaigns")
 
 
+class Axis(str, Enum):
+    x = "x"
+    y = "y"
+    z = "z"
+
+
 @app.command()
 def report(db: Optional[str] = DbOpt, campaign: Optional[str] = typer.Option(None, "--campaign"),
            out: Optional[Path] = typer.Option(None, "--out", help="folder for report.md, report.json and figures"),
+           velocity: Optional[float] = typer.Option(None, "--velocity", help="velocity [m/s] of the fragment, angle and mass figures [default: highest finished]"),
+           axis: Axis = typer.Option(Axis.z, "--axis", help="snapshot projection axis"),
            as_json: bool = JsonOpt):
-    """Growth-ratio table, v_fu and v_gr per geometry, fragment statistics."""
+    """Growth-ratio table, v_fu and v_gr per geometry, fragment statistics, figures."""
     from campaign.db import open_database
     from campaign.report import build_report, markdown, write_report
     engine = open_database(_db(db), create=False)
     rep = build_report(engine, campaign)
     if out is not None:
-        write_report(rep, out)
+        write_report(rep, out, engine=engine, velocity=velocity, axis=axis.value)
     _emit(rep, as_json, markdown(rep))
+
+
+class ExportFormat(str, Enum):
+    extxyz = "extxyz"
+    lammps_dump = "lammps-dump"
+
+
+@app.command()
+def export(run: str = typer.Argument(..., help="run key or unique key prefix"),
+           fmt: ExportFormat = typer.Option(..., "--format"),
+           out: Optional[Path] = typer.Option(None, "--out", help="file or folder [default: ./<key[:12]>.<ext>]"),
+           db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
+    """A run's final snapshot (origin and fragment id per grain) for OVITO or ASE."""
+    from campaign.db import open_database
+    from campaign.export import export_run
+    path = export_run(open_database(_db(db), create=False), run, fmt.value, out)
+    _emit({"path": str(path)}, as_json, str(path))
 
 
 _READ_ONLY = re.compile(r"^\s*(select|with|values|explain)\b", re.I)

@@ -1,10 +1,31 @@
-"""Executors behind one interface: submit(spec_json, workdir, cache_dir, threads) -> Future."""
+"""Executors behind one interface: submit(spec_json, workdir, cache_dir, threads) -> a handle with
+.done() and .result() (a concurrent.futures.Future locally, a submitit Job on Slurm).
+
+An executor may also offer submit_batch(items) -> handles (Slurm: one job array for all runs),
+owner(handle) -> the lease owner to record for that run ("slurm:<jobid>"), failure_status(exc)
+("failed" or "interrupted"), and detached = True when its jobs outlive the driver.
+"""
 from __future__ import annotations
 
 import concurrent.futures as cf
 import ctypes
+import json
 import multiprocessing as mp
+import os
+import re
+import shlex
 import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+try:  # submitit is a dependency; the import is guarded only so local runs never need it
+    from submitit.helpers import Checkpointable as _Checkpointable
+    from submitit.helpers import DelayedSubmission as _DelayedSubmission
+except ImportError:  # pragma: no cover
+    _Checkpointable, _DelayedSubmission = object, None
 
 
 def _die_with_parent() -> None:
@@ -24,6 +45,8 @@ def _run(spec_json, workdir, cache_dir, threads):
 class LocalExecutor:
     """Worker processes on this machine (spawned, so numba and threads start clean)."""
 
+    detached = False
+
     def __init__(self, workers: int, threads: int):
         self.pool = cf.ProcessPoolExecutor(max_workers=max(1, workers),
                                            mp_context=mp.get_context("spawn"),
@@ -41,7 +64,258 @@ class LocalExecutor:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
+# ----------------------------------------------------------------------------------------- Slurm
+
+SLURM_OWNER = "slurm:"
+# job states in which a run may still produce its outcome: never reclaimed, never re-submitted
+SLURM_LIVE = frozenset({"PENDING", "RUNNING", "CONFIGURING", "COMPLETING", "REQUEUED",
+                        "REQUEUE_HOLD", "REQUEUE_FED", "RESIZING", "SUSPENDED", "STAGE_OUT",
+                        "SIGNALING", "STOPPED", "RESV_DEL_HOLD"})
+
+
+class SlurmUnavailable(RuntimeError):
+    """squeue could not be asked (no Slurm here, or slurmctld not answering): states unknown."""
+
+
+def _checkpoint_step(workdir: Path) -> int:
+    ckpt = workdir / "checkpoint.npz"
+    if not ckpt.exists():
+        return 0
+    try:
+        import numpy as np
+        with np.load(ckpt) as z:
+            return int(z["step"])
+    except Exception:  # a corrupted checkpoint is the worker's to report
+        return -1
+
+
+class SlurmRun(_Checkpointable):
+    """What a Slurm job runs: one run in its folder, resumed from its checkpoint if any.
+
+    On timeout or preemption submitit calls checkpoint() (SIGUSR2, signal_delay_s before the
+    limit) and requeues the job with the same callable; the worker then resumes from the last
+    checkpoint.npz. Each start appends a line to <workdir>/slurm/attempts.jsonl (job id, host,
+    the checkpoint step it started from). It never opens the database.
+    """
+
+    def __call__(self, spec_json, workdir, cache_dir, threads):
+        from campaign.worker import run_one
+        wd = Path(workdir)
+        (wd / "slurm").mkdir(parents=True, exist_ok=True)
+        job = os.environ.get("SLURM_ARRAY_JOB_ID")
+        job = (f"{job}_{os.environ.get('SLURM_ARRAY_TASK_ID')}" if job
+               else os.environ.get("SLURM_JOB_ID", ""))
+        entry = {"job": job, "host": socket.gethostname(), "started": time.time(),
+                 "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", 0) or 0),
+                 "resumed_from_step": _checkpoint_step(wd)}
+        with open(wd / "slurm" / "attempts.jsonl", "a") as fh:
+            fh.write(json.dumps(entry) + "\n")
+        return run_one(spec_json, workdir, cache_dir, threads)
+
+    def checkpoint(self, spec_json, workdir, cache_dir, threads):
+        # the worker checkpoints on its own (checkpoint.npz): requeue the same call
+        return _DelayedSubmission(SlurmRun(), spec_json, workdir, cache_dir, threads)
+
+
+def parse_time_min(value) -> int:
+    """Slurm time limit as minutes: 90, "90", "1:30:00", "2-00:00:00", "45:00" (min:sec)."""
+    if value is None:
+        return 60
+    if isinstance(value, (int, float)):
+        minutes = int(value)
+    else:
+        s = str(value).strip()
+        days = 0
+        if "-" in s:
+            d, s = s.split("-", 1)
+            days = int(d)
+        parts = [int(p) for p in s.split(":")] if s else [0]
+        if len(parts) == 1 and days == 0:
+            minutes = parts[0]
+        elif len(parts) == 1:
+            minutes = parts[0] * 60
+        elif len(parts) == 2 and days == 0:
+            minutes = parts[0] + (parts[1] > 0)
+        elif len(parts) == 2:
+            minutes = parts[0] * 60 + parts[1]
+        else:
+            minutes = parts[0] * 60 + parts[1] + (parts[2] > 0)
+        minutes += days * 1440
+    if minutes < 1:
+        raise ValueError(f"slurm time limit {value!r}: expected at least one minute")
+    return minutes
+
+
+def parse_sbatch_args(args) -> dict:
+    """Extra sbatch flags ("--qos=high --constraint=skylake --exclusive", or a list of them) as
+    submitit's additional_parameters. Only the long form --name[=value] is accepted."""
+    if not args:
+        return {}
+    if isinstance(args, str):
+        args = shlex.split(args)
+    else:
+        args = [a for item in args for a in shlex.split(item)]
+    out, i = {}, 0
+    while i < len(args):
+        a = args[i]
+        if not a.startswith("--") or len(a) < 3:
+            raise ValueError(f"sbatch flag {a!r}: expected the long form --name or --name=value")
+        name, eq, value = a[2:].partition("=")
+        if not eq and i + 1 < len(args) and not args[i + 1].startswith("-"):
+            value, i = args[i + 1], i + 1
+        out[name.replace("-", "_")] = value if (eq or value) else True
+        i += 1
+    return out
+
+
+class SlurmExecutor:
+    """One Slurm array task per run (one array per submission batch), through submitit.
+
+    submitit's folder is <workroot>/slurm/%j (workroot: the parent of the aggregate cache), and
+    each run folder gets a link <workdir>/slurm/<jobid> to its job's files (script, logs, result).
+    Jobs outlive the driver: Ctrl-C or killing the driver leaves them queued or running.
+    """
+
+    detached = True
+
+    def __init__(self, workers: int = 1, threads: int = 1, *, partition=None, account=None,
+                 time=60, cpus_per_run=1, mem_gb=None, array_parallelism=None, sbatch_args=None,
+                 signal_delay_s=90, max_requeue=3, job_name="dustcollide", folder=None,
+                 setup=None, wait=True, poll_s=1.0):
+        import submitit  # noqa: F401  (fail early with a clear ImportError)
+        self.partition, self.account = partition, account
+        self.time_min = parse_time_min(time)
+        self.cpus_per_run = max(1, int(cpus_per_run or 1))
+        self.mem_gb = mem_gb
+        self.array_parallelism = array_parallelism
+        self.additional = parse_sbatch_args(sbatch_args)
+        self.signal_delay_s = int(min(signal_delay_s, max(10, self.time_min * 60 // 4)))
+        self.max_requeue, self.job_name = int(max_requeue), job_name
+        self.folder, self.setup = folder, setup
+        self.wait, self.poll_s = wait, poll_s
+
+    def _executor(self, folder: Path):
+        import submitit
+        ex = submitit.SlurmExecutor(folder=str(folder), max_num_timeout=self.max_requeue)
+        params = dict(job_name=self.job_name, time=self.time_min, cpus_per_task=self.cpus_per_run,
+                      signal_delay_s=self.signal_delay_s)
+        if self.partition:
+            params["partition"] = self.partition
+        if self.account:
+            params["account"] = self.account
+        if self.mem_gb:
+            params["mem"] = (f"{int(self.mem_gb)}GB" if float(self.mem_gb) == int(self.mem_gb)
+                             else f"{int(float(self.mem_gb) * 1024)}MB")
+        if self.array_parallelism:
+            params["array_parallelism"] = int(self.array_parallelism)
+        if self.additional:
+            params["additional_parameters"] = dict(self.additional)
+        if self.setup:
+            params["setup"] = list(self.setup)
+        ex.update_parameters(**params)
+        return ex
+
+    def submit_batch(self, items):
+        """items: (spec_json, workdir, cache_dir, threads) tuples -> submitit Jobs, same order."""
+        items = list(items)
+        if not items:
+            return []
+        folder = Path(self.folder) if self.folder else Path(items[0][2]).parent / "slurm" / "%j"
+        ex = self._executor(folder)
+        with ex.batch():
+            jobs = [ex.submit(SlurmRun(), spec, wd, cache, self.cpus_per_run)
+                    for spec, wd, cache, _ in items]
+        for job, (_, wd, _, _) in zip(jobs, items):
+            link = Path(wd) / "slurm" / str(job.job_id)
+            link.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                if not link.exists():
+                    link.symlink_to(job.paths.folder, target_is_directory=True)
+            except OSError:
+                pass  # filesystems without symlinks: the logs stay under the slurm folder
+        return jobs
+
+    def submit(self, spec_json, workdir, cache_dir, threads):
+        return self.submit_batch([(spec_json, workdir, cache_dir, threads)])[0]
+
+    @staticmethod
+    def owner(job) -> str:
+        return f"{SLURM_OWNER}{job.job_id}"
+
+    @staticmethod
+    def failure_status(exc) -> str:
+        """The run's function raised: failed; the job ended without a result: interrupted."""
+        from submitit.core.utils import FailedJobError
+        return "failed" if isinstance(exc, FailedJobError) else "interrupted"
+
+    def stop(self):
+        pass  # the jobs are the cluster's: they go on; `resume` or `status` ingests them later
+
+    def close(self):
+        pass
+
+
+def _run_cmd(cmd, timeout=60):
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def slurm_states(job_ids) -> dict:
+    """{job id: state or None (unknown to Slurm: purged or never existed)} for array-task ids
+    ("123_4") and plain ids. squeue first (all of this user's jobs, finished ones it still knows),
+    then sacct for the rest. Raises SlurmUnavailable when squeue cannot be asked at all."""
+    ids = [str(j) for j in job_ids]
+    if not ids:
+        return {}
+    import getpass
+    try:
+        res = _run_cmd(["squeue", "-h", "-r", "--states=all", "-u", getpass.getuser(),
+                        "-o", "%i|%T"])
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise SlurmUnavailable(f"squeue: {exc}") from None
+    if res.returncode != 0:
+        raise SlurmUnavailable(f"squeue: {res.stderr.strip() or res.returncode}")
+    known = {}
+    for line in res.stdout.splitlines():
+        jid, _, state = line.strip().partition("|")
+        if jid:
+            known[jid] = state.split()[0] if state else ""
+    out = {j: known.get(j) for j in ids}
+    missing = [j for j in ids if out[j] is None]
+    if missing:
+        try:
+            res = _run_cmd(["sacct", "-n", "-X", "-P", "-o", "JobID,State", "-j", ",".join(missing)])
+            if res.returncode == 0:
+                for line in res.stdout.splitlines():
+                    jid, _, state = line.strip().partition("|")
+                    if jid in out and out[jid] is None and state:
+                        out[jid] = state.split()[0]
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+    return out
+
+
+def slurm_job_error(workdir, job_id) -> str | None:
+    """The error a finished job's run raised (from submitit's result file), or None."""
+    link = Path(workdir) / "slurm" / str(job_id)
+    candidates = [link, Path(workdir).parent.parent / "slurm" / str(job_id)]
+    for folder in candidates:
+        pkl = folder / f"{job_id}_0_result.pkl"
+        if pkl.exists():
+            try:
+                from submitit.core.utils import pickle_load
+                outcome, value = pickle_load(pkl)
+            except Exception:
+                return None
+            if outcome == "error":
+                lines = [ln for ln in str(value).splitlines() if ln.strip()]
+                return lines[-1].strip() if lines else "error"
+            return None
+    return None
+
+
 def make_executor(kind: str, workers: int, threads: int, **options):
     if kind == "local":
         return LocalExecutor(workers, threads)
-    raise ValueError(f"executor {kind!r}: expected 'local'")
+    if kind == "slurm":
+        return SlurmExecutor(workers, threads, **options)
+    raise ValueError(f"executor {kind!r}: expected 'local' or 'slurm'")

@@ -107,10 +107,19 @@ def markdown(report: dict) -> str:
     return "\n".join(lines)
 
 
-def write_report(report: dict, out: Path) -> list[Path]:
+def write_report(report: dict, out: Path, engine=None, figures: bool = True,
+                 velocity: float | None = None, axis: str = "z") -> list[Path]:
+    """report.md and report.json in out; with an engine (and figures) also the PNG figures."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    text, pngs = markdown(report), []
+    if engine is not None and figures:
+        from campaign.figures import write_figures
+        pngs = write_figures(engine, report["campaign"], out, velocity=velocity, axis=axis)
+        text += "\n## Figures\n\n" + "\n\n".join(f"![{p.stem.replace('_', ' ')}]({p.name})"
+                                                   for p in pngs) + "\n"
     md = out / "report.md"
-    md.write_text(markdown(report))
+    md.write_text(text)
     js = out / "report.json"
     js.write_text(json.dumps(report, indent=1))
-    return [md, js]
+    return [md, js, *pngs]

@@ -3,10 +3,14 @@
 Only the driver writes the database, one transaction per state change. A lease (owner, expiry,
 renewed by a heartbeat) keeps two drivers from running the same run; a lease whose owner died
 or stopped renewing is reclaimed as interrupted.
+
+On Slurm the lease owner of a run is `slurm:<jobid>` and has no expiry: such a run is left alone
+while its job is queued or running, ingested once its job ended with an outcome.json, marked
+failed when the run raised, and interrupted (to be re-submitted by `resume`) when the job is gone
+without an outcome (cancelled, node failure, time limit without requeue).
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 import os
 import socket
 import time
@@ -16,7 +20,9 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from campaign.db import Campaign, Run, ingest, now
-from campaign.executors import make_executor
+from campaign.errors import UserError
+from campaign.executors import (SLURM_LIVE, SLURM_OWNER, SlurmUnavailable, make_executor,
+                                slurm_job_error, slurm_states)
 from campaign.worker import RunFailed, read_outcome
 
 LEASE_S = 60.0
@@ -41,15 +47,80 @@ def _owner_dead(owner: str | None) -> bool:
     return False
 
 
-def reclaim_stale(engine) -> int:
-    """Runs marked running whose driver is gone become interrupted (their checkpoints stay)."""
+def _slurm_job(owner: str | None) -> str | None:
+    return owner[len(SLURM_OWNER):] if owner and owner.startswith(SLURM_OWNER) else None
+
+
+def reclaim_stale(engine, counts=None) -> int:
+    """Runs marked running whose driver (or Slurm job) is gone: ingested if their outcome exists,
+    else interrupted (their checkpoints stay). Runs whose Slurm job is queued or running, or whose
+    job state cannot be asked right now, are left alone. Returns how many runs changed."""
     n = 0
+    slurm_rows = []
     with Session(engine) as s, s.begin():
         for run in s.scalars(select(Run).where(Run.status == "running")):
-            if _owner_dead(run.lease_owner) or (run.lease_expires or 0) < time.time():
+            job = _slurm_job(run.lease_owner)
+            if job is not None:
+                slurm_rows.append((run.id, run.key, run.workdir, job))
+            elif _owner_dead(run.lease_owner) or (run.lease_expires or 0) < time.time():
                 run.status, run.lease_owner, run.lease_expires = "interrupted", None, None
                 n += 1
+    if not slurm_rows:
+        return n
+    try:
+        states = slurm_states(job for *_, job in slurm_rows)
+    except SlurmUnavailable:
+        return n  # never reclaim what may still be running
+    for run_id, key, workdir, job in slurm_rows:
+        if states.get(job) in SLURM_LIVE:
+            continue
+        outcome = Path(workdir) / "outcome.json"
+        if outcome.exists():
+            try:
+                ingest(engine, key, read_outcome(outcome))
+                n += 1
+                if counts is not None:
+                    counts["done"] += 1
+                continue
+            except RunFailed:
+                outcome.unlink()
+        error = slurm_job_error(workdir, job)
+        with Session(engine) as s, s.begin():  # only if still held by that job
+            res = s.execute(update(Run).where(Run.id == run_id, Run.lease_owner == f"{SLURM_OWNER}{job}")
+                            .values(status="failed" if error else "interrupted",
+                                    error=f"slurm job {job}: {error}" if error else None,
+                                    finished=now() if error else None,
+                                    lease_owner=None, lease_expires=None))
+        n += res.rowcount
     return n
+
+
+def slurm_overview(engine, sync: bool = True) -> dict:
+    """For `status`: {campaign: {"queued": n, "running": n, "ended": n}} over the runs held by a
+    Slurm job, from Slurm's state ("ended": the job is over, its outcome not yet ingested, or
+    Slurm cannot be asked). With sync, first ingests finished runs and marks vanished ones
+    interrupted (reclaim_stale), so the database's counts are current."""
+    if sync:
+        reclaim_stale(engine)
+    with Session(engine) as s:
+        rows = s.execute(select(Campaign.name, Run.lease_owner).join(Campaign)
+                         .where(Run.status == "running")).all()
+    rows = [(name, _slurm_job(owner)) for name, owner in rows if _slurm_job(owner)]
+    try:
+        states = slurm_states(job for _, job in rows)
+    except SlurmUnavailable:
+        states = {}
+    out: dict = {}
+    for name, job in rows:
+        c = out.setdefault(name, {"queued": 0, "running": 0, "ended": 0})
+        st = states.get(job)
+        if st in ("PENDING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED", "CONFIGURING"):
+            c["queued"] += 1
+        elif st in SLURM_LIVE:
+            c["running"] += 1
+        else:
+            c["ended"] += 1
+    return out
 
 
 def _claim(engine, run_id: int, old_status: str) -> bool:
@@ -66,6 +137,29 @@ def _renew(engine, run_ids) -> None:
         with Session(engine) as s, s.begin():
             s.execute(update(Run).where(Run.id.in_(run_ids), Run.lease_owner == OWNER)
                       .values(lease_expires=time.time() + LEASE_S))
+
+
+def _unclaim(engine, run_id: int, old_status: str) -> None:
+    """Undo a claim whose submission failed."""
+    with Session(engine) as s, s.begin():
+        s.execute(update(Run).where(Run.id == run_id, Run.lease_owner == OWNER).values(
+            status=old_status, attempts=Run.attempts - 1, lease_owner=None, lease_expires=None))
+
+
+def _set_owner(engine, run_id: int, owner: str) -> None:
+    """Hand a run's lease to its Slurm job: no expiry, the job's state is the lease."""
+    with Session(engine) as s, s.begin():
+        s.execute(update(Run).where(Run.id == run_id).values(lease_owner=owner, lease_expires=None))
+
+
+def _wait_any(handles, timeout: float, poll_s: float) -> list:
+    """Handles with .done() (Futures, submitit Jobs): those done, waiting up to timeout for one."""
+    deadline = time.monotonic() + timeout
+    while True:
+        done = [h for h in handles if h.done()]
+        if done or time.monotonic() >= deadline:
+            return done
+        time.sleep(min(poll_s, max(0.0, deadline - time.monotonic())))
 
 
 def _mark(engine, run_id: int, status: str, error: str | None = None) -> None:
@@ -89,10 +183,17 @@ def runnable(engine, campaigns=None, retry_limit=RETRY_LIMIT):
 
 def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1,
             retry_limit=RETRY_LIMIT, progress=None, executor_options=None) -> dict:
-    """Run everything runnable; returns counts {'done', 'failed', 'interrupted'}."""
-    reclaim_stale(engine)
-    todo = runnable(engine, campaigns, retry_limit)
+    """Run everything runnable; returns counts {'done', 'failed', 'interrupted'} (with Slurm also
+    'submitted': the jobs submitted, and 'waiting': those left to the cluster when not waiting).
+
+    executor="slurm": executor_options go to campaign.executors.SlurmExecutor (partition, account,
+    time, cpus_per_run, mem_gb, array_parallelism, sbatch_args, wait, ...). With wait=False the
+    driver returns once the jobs are submitted; `status` or `resume` ingests them later."""
     counts = {"done": 0, "failed": 0, "interrupted": 0}
+    if executor == "slurm":
+        counts.update(submitted=0, waiting=0)
+    reclaim_stale(engine, counts)
+    todo = runnable(engine, campaigns, retry_limit)
     pending = []
     for r in todo:
         outcome = Path(r.workdir) / "outcome.json"
@@ -111,16 +212,37 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
         return counts
     cores = os.cpu_count() or 1
     threads = max(1, cores // max(1, workers))
-    pool = make_executor(executor, workers, threads, **(executor_options or {}))
+    options = dict(executor_options or {})
+    pool = make_executor(executor, workers, threads, **options)
+    wait = getattr(pool, "wait", True)
+    poll_s = getattr(pool, "poll_s", 0.05)
     futures = {}
     try:
-        for r in pending:
-            if not _claim(engine, r.id, r.status):
-                continue  # another driver took it
-            fut = pool.submit(r.spec_json, r.workdir, str(cache_dir), threads)
-            futures[fut] = r
+        if hasattr(pool, "submit_batch"):
+            claimed = [r for r in pending if _claim(engine, r.id, r.status)]  # others: another driver's
+            items = [(r.spec_json, r.workdir, str(cache_dir), threads) for r in claimed]
+            try:
+                handles = pool.submit_batch(items)
+            except Exception as exc:
+                for r in claimed:
+                    _unclaim(engine, r.id, r.status)
+                msg = str(exc).strip().splitlines()
+                raise UserError(f"{executor} submission failed: {msg[-1] if msg else type(exc).__name__}") from None
+            for h, r in zip(handles, claimed):
+                _set_owner(engine, r.id, pool.owner(h))
+                futures[h] = r
+            counts["submitted"] = len(handles)
+        else:
+            for r in pending:
+                if not _claim(engine, r.id, r.status):
+                    continue  # another driver took it
+                fut = pool.submit(r.spec_json, r.workdir, str(cache_dir), threads)
+                futures[fut] = r
+        if not wait:
+            counts["waiting"] = len(futures)
+            futures = {}
         while futures:
-            done, _ = cf.wait(list(futures), timeout=HEARTBEAT_S, return_when=cf.FIRST_COMPLETED)
+            done = _wait_any(list(futures), HEARTBEAT_S, poll_s)
             _renew(engine, [r.id for r in futures.values()])
             for fut in done:
                 r = futures.pop(fut)
@@ -129,16 +251,29 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
                     ingest(engine, r.key, outcome)
                     counts["done"] += 1
                 except Exception as exc:  # the run failed; the others go on
+                    outcome_path = Path(r.workdir) / "outcome.json"
+                    status = getattr(pool, "failure_status", lambda e: "failed")(exc)
+                    if status != "failed" and outcome_path.exists():
+                        try:  # the job ended oddly but its run had finished
+                            ingest(engine, r.key, read_outcome(outcome_path))
+                            counts["done"] += 1
+                            continue
+                        except RunFailed:
+                            outcome_path.unlink()
                     msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                    _mark(engine, r.id, "failed", f"{type(exc).__name__}: {msg}")
-                    counts["failed"] += 1
-                if progress:
-                    progress.advance(r.grain_steps)
+                    _mark(engine, r.id, status, f"{type(exc).__name__}: {msg}")
+                    counts[status] += 1
+                finally:
+                    if progress:
+                        progress.advance(r.grain_steps)
     except KeyboardInterrupt:
         pool.stop()
-        for r in futures.values():
-            _mark(engine, r.id, "interrupted")
-            counts["interrupted"] += 1
+        if getattr(pool, "detached", False):
+            counts["waiting"] = len(futures)  # their jobs go on; `resume` or `status` ingests them
+        else:
+            for r in futures.values():
+                _mark(engine, r.id, "interrupted")
+                counts["interrupted"] += 1
         raise
     finally:
         pool.close()

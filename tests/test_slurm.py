@@ -1,0 +1,169 @@
+"""`--executor slurm` against a real one-node Slurm (.ci/slurm-up.sh): same outcomes as the local
+executor; a job cancelled after its first checkpoint is finished by `resume` from that checkpoint.
+
+Skipped unless `sinfo` is on PATH and a node is idle. Without slurmdbd, .ci/sacct-shim answers
+submitit's sacct query: it is put first on PATH here (and so in the jobs' environment).
+"""
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = ROOT / "campaigns" / "smoke.yaml"
+SHIM = ROOT / ".ci" / "sacct-shim"
+CLI = [sys.executable, "-m", "campaign.cli"]
+
+
+def _slurm_idle() -> str | None:
+    """None when usable, else the reason to skip."""
+    if shutil.which("sinfo") is None:
+        return "no Slurm here (sinfo not on PATH; .ci/slurm-up.sh starts a local one)"
+    try:
+        res = subprocess.run(["sinfo", "-h", "-N", "-o", "%T"], capture_output=True, text=True,
+                             timeout=20)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"sinfo failed: {exc}"
+    if res.returncode != 0:
+        return f"sinfo failed: {res.stderr.strip()}"
+    if "idle" not in res.stdout.split():
+        return f"no idle Slurm node (sinfo: {res.stdout.split()})"
+    return None
+
+
+_REASON = _slurm_idle()
+pytestmark = pytest.mark.skipif(_REASON is not None, reason=_REASON or "")
+
+
+@pytest.fixture(autouse=True)
+def slurm_env(monkeypatch):
+    if shutil.which("sacct") is None or subprocess.run(["sacct", "-n", "-j", "1"],
+                                                       capture_output=True).returncode != 0:
+        monkeypatch.setenv("PATH", f"{SHIM}{os.pathsep}{os.environ['PATH']}")
+    from submitit.slurm.slurm import SlurmJob
+    monkeypatch.setattr(SlurmJob, "_results_timeout_s", 2)
+
+
+def tiny_spec(path: Path, name: str, velocities, **run) -> Path:
+    spec = yaml.safe_load(SMOKE.read_text())
+    spec["name"] = name
+    spec["geometries"] = ["sph-sph"]
+    spec["velocities"] = list(velocities)
+    spec["run"].update(run)
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def cli(*args, db, check=True):
+    res = subprocess.run([*CLI, *map(str, args), "--db", str(db)], capture_output=True, text=True,
+                         cwd=db.parent, timeout=300)
+    if check and res.returncode != 0:
+        raise AssertionError(f"{args}: exit {res.returncode}\n{res.stdout}\n{res.stderr}")
+    return res
+
+
+def outcomes(db):
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT geometry, velocity, status, n1, growth_ratio, n_fragments FROM results "
+                       "ORDER BY geometry, velocity").fetchall()
+    sizes = con.execute("SELECT r.geometry, r.velocity, f.size, f.count FROM fragment_sizes f "
+                        "JOIN runs r ON r.id = f.run_id ORDER BY 1, 2, 3").fetchall()
+    series = con.execute("SELECT r.velocity, t.step, t.n1, t.n_fragments, t.n_contacts FROM timeseries t "
+                         "JOIN runs r ON r.id = t.run_id ORDER BY 1, 2").fetchall()
+    con.close()
+    return rows, sizes, series
+
+
+def copy_cache(src_db: Path, dst_db: Path):
+    shutil.copytree(src_db.parent / "dustcollide-runs" / "aggregates",
+                    dst_db.parent / "dustcollide-runs" / "aggregates")
+
+
+def test_slurm_same_outcomes_as_local(tmp_path):
+    spec = tiny_spec(tmp_path / "tiny.yaml", "slurm-tiny", [2.5, 10.0])
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    cli("run", spec, "--workers", "2", db=local)
+    copy_cache(local, slurm)
+    t0 = time.time()
+    out = json.loads(cli("run", spec, "--executor", "slurm", "--json", db=slurm).stdout)
+    print(f"slurm run: {time.time() - t0:.1f} s")
+    assert out["ran"]["done"] == 2 and out["ran"]["failed"] == 0
+    assert outcomes(slurm) == outcomes(local)
+    rows = outcomes(slurm)[0]
+    assert len(rows) == 2 and all(r[2] == "done" for r in rows)
+    # one array task per run, each run's job files linked from its own folder
+    for wd in (tmp_path / "slurm" / "dustcollide-runs" / "slurm-tiny").iterdir():
+        attempts = [json.loads(x) for x in (wd / "slurm" / "attempts.jsonl").read_text().splitlines()]
+        assert len(attempts) == 1 and attempts[0]["resumed_from_step"] == 0
+        assert (wd / "slurm" / attempts[0]["job"]).is_dir()
+
+
+def _wait(pred, timeout, what):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if pred():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _state(job):
+    res = subprocess.run(["squeue", "-h", "-r", "--states=all", "-j", job, "-o", "%T"],
+                         capture_output=True, text=True)
+    return res.stdout.strip()
+
+
+def test_scancel_then_resume_from_checkpoint(tmp_path):
+    from campaign.db import open_database
+    from campaign.plan import expand, load_spec
+    from campaign.db import register
+    from campaign.scheduler import execute, slurm_overview
+    # long enough (about 5-10 s) to be cancelled after its first checkpoint
+    kw = dict(duration=30.0e-6, checkpoint_interval=3.0e-6, output_interval=0.5e-6)
+    spec = tiny_spec(tmp_path / "long.yaml", "slurm-long", [10.0], **kw)
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    cli("run", spec, db=local)
+    copy_cache(local, slurm)
+
+    cs = load_spec(spec)
+    engine = open_database(str(slurm))
+    workroot = tmp_path / "slurm" / "dustcollide-runs"
+    register(engine, cs, expand(cs), workroot)
+    counts = execute(engine, workroot / "aggregates", [cs.name], executor="slurm",
+                     executor_options={"cpus_per_run": 1, "time": 10, "wait": False})
+    assert counts["submitted"] == 1 and counts["waiting"] == 1 and counts["done"] == 0
+    con = sqlite3.connect(slurm)
+    owner, workdir = con.execute("SELECT lease_owner, workdir FROM runs").fetchone()
+    con.close()
+    assert owner.startswith("slurm:")
+    job, wd = owner.removeprefix("slurm:"), Path(workdir)
+    # the driver has returned; the job goes on. Cancel it once its first checkpoint exists.
+    _wait(lambda: (wd / "checkpoint.npz").exists(), 120, "the first checkpoint")
+    assert slurm_overview(engine) == {cs.name: {"queued": 0, "running": 1, "ended": 0}}
+    subprocess.run(["scancel", job], check=True)
+    _wait(lambda: _state(job) not in ("RUNNING", "COMPLETING", "PENDING", ""), 60, "the cancel")
+    assert _state(job) == "CANCELLED" and not (wd / "outcome.json").exists()
+    # status-time sync: the vanished run becomes interrupted, nothing is ingested
+    assert slurm_overview(engine) == {}
+    con = sqlite3.connect(slurm)
+    assert con.execute("SELECT status FROM runs").fetchone()[0] == "interrupted"
+    con.close()
+
+    res = cli("resume", "--executor", "slurm", "--json", db=slurm)
+    assert json.loads(res.stdout)["ran"]["done"] == 1
+    attempts = [json.loads(x) for x in (wd / "slurm" / "attempts.jsonl").read_text().splitlines()]
+    assert len(attempts) == 2 and attempts[0]["resumed_from_step"] == 0
+    assert attempts[1]["resumed_from_step"] > 0  # the second job started from the checkpoint
+    assert attempts[1]["job"] != job
+    assert outcomes(slurm) == outcomes(local)
