@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from kernel.neighbors import spatial_order
+
 
 def _rodrigues(u, a):
     """Rotation taking unit u onto unit a, for u·a >= 0 (well conditioned)."""
@@ -55,6 +57,9 @@ def place_collision(x1, x2, axis1, axis2, velocity, radius, gap, impact_paramete
     p1 = (x1 - x1.mean(axis=0)) @ rotation_z_to(axis1).T
     p2 = (x2 - x2.mean(axis=0)) @ rotation_z_to(axis2).T
     p2[:, 1] += impact_parameter
+    # grains of each aggregate in cell order: neighbours close in memory for the force loop
+    p1 = p1[spatial_order(p1, 2.0 * radius)]
+    p2 = p2[spatial_order(p2, 2.0 * radius)]
     reach = 2.0 * radius + gap
     # candidate pairs: transverse (y, z) distance below the contact reach
     t1, t2 = cKDTree(p1[:, 1:]), cKDTree(p2[:, 1:])

@@ -2,6 +2,8 @@
 
 Each mode is its own small function, composed in `contact_forces`. Everything is scalar float64,
 so numba keeps it in registers; the parameter vector P is packed by `pack_parameters`.
+error_model="numpy": no Python division-by-zero checks in the hot path (they cost ~2x here);
+every division is guarded (L > 0, new2 > 0, mag2 > crit²) and Simulation.run checks finiteness.
 """
 import math
 
@@ -41,13 +43,13 @@ def pack_parameters(material, dt, drag_time=0.0, max_overlap_fraction=0.1):
     return P
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def normal_force(delta, vn, P):
     """Eq. 1: F_n = k_n δ^{3/2} − F_adh − A √(R_eff δ) v_n, positive repulsive."""
     return P[KN] * delta * math.sqrt(delta) - P[FADH] - P[DAMP] * math.sqrt(P[REFF] * delta) * vn
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
     """Rotate a stored spring into the tangent plane keeping its length, add u·dt, yield at crit."""
     old2 = sx * sx + sy * sy + sz * sz
@@ -74,12 +76,13 @@ def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
     return sx, sy, sz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
-                   s, P):
+                   s, q, P):
     """Forces of one touching contact (L < 2r). d = x_j − x_i, vr = v_j − v_i.
 
-    s: the contact's spring state, a view of 7 floats (ξ_s[3], ξ_r[3], φ), updated in place.
+    s[q]: the contact's spring state, 7 floats (ξ_s[q, 3], ξ_r[3], φ), updated in place (the row
+    index is passed rather than a row view, which would cost reference counting in the hot loop).
     Returns (force on i [3], torque on i [3], torque on j [3]); the force on j is −(force on i).
     """
     inv = 1.0 / L
@@ -111,10 +114,10 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
         vtx = vrx - vn * nx - arm * (sy * nz - sz * ny)
         vty = vry - vn * ny - arm * (sz * nx - sx * nz)
         vtz = vrz - vn * nz - arm * (sx * ny - sy * nx)
-        a, b, c = spring_update(s[0], s[1], s[2], nx, ny, nz, vtx, vty, vtz, dt, P[XS_C])
-        s[0] = a
-        s[1] = b
-        s[2] = c
+        a, b, c = spring_update(s[q, 0], s[q, 1], s[q, 2], nx, ny, nz, vtx, vty, vtz, dt, P[XS_C])
+        s[q, 0] = a
+        s[q, 1] = b
+        s[q, 2] = c
         ftx = P[KS] * a
         fty = P[KS] * b
         ftz = P[KS] * c
@@ -141,10 +144,10 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
         urx = reff * (oy * nz - oz * ny)
         ury = reff * (oz * nx - ox * nz)
         urz = reff * (ox * ny - oy * nx)
-        a, b, c = spring_update(s[3], s[4], s[5], nx, ny, nz, urx, ury, urz, dt, P[XR_C])
-        s[3] = a
-        s[4] = b
-        s[5] = c
+        a, b, c = spring_update(s[q, 3], s[q, 4], s[q, 5], nx, ny, nz, urx, ury, urz, dt, P[XR_C])
+        s[q, 3] = a
+        s[q, 4] = b
+        s[q, 5] = c
         k = -P[KR] * reff
         cx = k * (ny * c - nz * b)
         cy = k * (nz * a - nx * c)
@@ -158,12 +161,12 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
 
     # twisting: φ += (ω_i − ω_j)·n dt; torque on i = −k_t φ n
     if P[KT] > 0.0:
-        phi = s[6] + ((wix - wjx) * nx + (wiy - wjy) * ny + (wiz - wjz) * nz) * dt
+        phi = s[q, 6] + ((wix - wjx) * nx + (wiy - wjy) * ny + (wiz - wjz) * nz) * dt
         if phi > P[PHI_C]:
             phi = P[PHI_C]
         elif phi < -P[PHI_C]:
             phi = -P[PHI_C]
-        s[6] = phi
+        s[q, 6] = phi
         k = -P[KT] * phi
         tix += k * nx
         tiy += k * ny

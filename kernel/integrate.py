@@ -28,40 +28,35 @@ N_PAIR = 9    # force on i[3], torque on i[3], torque on j[3]
 OK, NEED_REBUILD, OVERLAP_TOO_LARGE = 0, 1, 2
 
 
-@njit(cache=True, parallel=True)
-def compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, commit):
-    """Forces and torques at the current state; returns the largest overlap among contacts."""
+@njit(cache=True, inline="always", error_model="numpy")
+def _pair(x, v, w, P, springs, q, i, j, L2, commit):
+    if commit:
+        s, qs = springs, q
+    else:  # set-up forces leave the history untouched
+        s, qs = springs[q:q + 1].copy(), 0
+    return contact_forces(x[j, 0] - x[i, 0], x[j, 1] - x[i, 1], x[j, 2] - x[i, 2], np.sqrt(L2),
+                          v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2],
+                          w[i, 0], w[i, 1], w[i, 2], w[j, 0], w[j, 1], w[j, 2], s, qs, P)
+
+
+@njit(cache=True, inline="always")
+def _distance2(x, i, j):
+    dx = x[j, 0] - x[i, 0]
+    dy = x[j, 1] - x[i, 1]
+    dz = x[j, 2] - x[i, 2]
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, commit, serial):
+    """Forces and torques at the current state; returns the largest overlap among contacts.
+
+    serial (one thread): each pair is added onto its grains as soon as it is evaluated. Otherwise
+    phase 1 evaluates the pairs in parallel into `pair` and phase 2 adds them in the same fixed
+    order, so both paths give bit-identical sums.
+    """
     n = x.shape[0]
     two_r2 = (2.0 * P[R]) ** 2
-    maxdelta = np.zeros(n)
-    for i in prange(n):
-        md = 0.0
-        for q in range(start[i], start[i + 1]):
-            j = index[q]
-            dx = x[j, 0] - x[i, 0]
-            dy = x[j, 1] - x[i, 1]
-            dz = x[j, 2] - x[i, 2]
-            L2 = dx * dx + dy * dy + dz * dz
-            if L2 == 0.0:
-                md = 2.0 * P[R]  # coincident grains: reported as an overlap beyond any bound
-                touch[q] = 0
-            elif L2 < two_r2:
-                s = springs[q] if commit else springs[q].copy()
-                res = contact_forces(dx, dy, dz, np.sqrt(L2),
-                                     v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2],
-                                     w[i, 0], w[i, 1], w[i, 2], w[j, 0], w[j, 1], w[j, 2], s, P)
-                for c in range(9):
-                    pair[q, c] = res[c]
-                touch[q] = 1
-                if res[9] > md:
-                    md = res[9]
-            else:
-                touch[q] = 0
-                if commit:
-                    for c in range(7):
-                        springs[q, c] = 0.0  # contact lost (L >= 2r): history discarded
-        maxdelta[i] = md
-    # phase 2: fixed order, so the sums are the same for any thread count
     drag = P[DRAG]
     m = P[MASS]
     inertia = P[INERTIA]
@@ -69,6 +64,51 @@ def compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, commit)
         for d in range(3):
             f[i, d] = -m * drag * v[i, d]
             t[i, d] = -inertia * drag * w[i, d]
+    if serial:
+        md = 0.0
+        for i in range(n):
+            for q in range(start[i], start[i + 1]):
+                j = index[q]
+                L2 = _distance2(x, i, j)
+                if L2 < two_r2 and L2 > 0.0:
+                    res = _pair(x, v, w, P, springs, q, i, j, L2, commit)
+                    touch[q] = 1
+                    for d in range(3):
+                        f[i, d] += res[d]
+                        f[j, d] -= res[d]
+                        t[i, d] += res[3 + d]
+                        t[j, d] += res[6 + d]
+                    if res[9] > md:
+                        md = res[9]
+                else:
+                    touch[q] = 0
+                    if L2 == 0.0:
+                        md = 2.0 * P[R]  # coincident grains: an overlap beyond any bound
+                    elif commit:
+                        for c in range(7):
+                            springs[q, c] = 0.0  # contact lost (L >= 2r): history discarded
+        return md
+    maxdelta = np.zeros(n)
+    for i in prange(n):
+        md = 0.0
+        for q in range(start[i], start[i + 1]):
+            j = index[q]
+            L2 = _distance2(x, i, j)
+            if L2 < two_r2 and L2 > 0.0:
+                res = _pair(x, v, w, P, springs, q, i, j, L2, commit)
+                for c in range(9):
+                    pair[q, c] = res[c]
+                touch[q] = 1
+                if res[9] > md:
+                    md = res[9]
+            else:
+                touch[q] = 0
+                if L2 == 0.0:
+                    md = 2.0 * P[R]
+                elif commit:
+                    for c in range(7):
+                        springs[q, c] = 0.0
+        maxdelta[i] = md
     for i in range(n):
         for q in range(start[i], start[i + 1]):
             if touch[q]:
@@ -105,9 +145,9 @@ def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2):
     return moved.any()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(x, v, w, f, t, P, start, index, springs, pair, touch, x_build, half_skin2,
-            nsteps, mid_step):
+            nsteps, mid_step, serial):
     """Up to nsteps steps. Returns (steps completed, status, largest overlap).
 
     Stops after a drift that moved some grain by more than skin/2 since the last rebuild
@@ -123,7 +163,7 @@ def advance(x, v, w, f, t, P, start, index, springs, pair, touch, x_build, half_
             if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2):
                 return done, NEED_REBUILD, maxdelta
         mid_step = False
-        md = compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, True)
+        md = compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, True, serial)
         if md > maxdelta:
             maxdelta = md
         _kick(v, w, f, t, hm, hi)
@@ -176,8 +216,9 @@ class Simulation:
     def __init__(self, material, x, v, w=None, dt=50e-12, skin=1e-7, drag_time=0.0,
                  threads=1, max_overlap_fraction=0.1):
         check_time_step(material, dt)
-        if threads is not None:
-            numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+        threads = max(1, min(int(threads or 1), numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(threads)
+        self.serial = threads == 1  # same sums either way; one thread skips the pair buffer
         self.material = material
         self.P = pack_parameters(material, dt, drag_time, max_overlap_fraction)
         self.dt = dt
@@ -194,7 +235,7 @@ class Simulation:
         self._rebuild(None)
         # set-up forces, as LAMMPS does, without touching the contact history
         compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.springs,
-                       self.pair, self.touch, self.f, self.t, False)
+                       self.pair, self.touch, self.f, self.t, False, self.serial)
 
     @property
     def n(self) -> int:
@@ -213,7 +254,7 @@ class Simulation:
         if old is not None:
             transfer_springs(old[0], old[1], old[2], start, index, springs)
         self.start, self.index, self.springs = start, index, springs
-        self.pair = np.zeros((len(index), N_PAIR))
+        self.pair = np.zeros((0 if self.serial else len(index), N_PAIR))
         self.touch = np.zeros(len(index), dtype=np.uint8)
         self.x_build = self.x.copy()
         self.rebuilds += 1
@@ -227,7 +268,7 @@ class Simulation:
             done, status, md = advance(self.x, self.v, self.w, self.f, self.t, self.P,
                                        self.start, self.index, self.springs, self.pair,
                                        self.touch, self.x_build, half_skin2, max(remaining, 1),
-                                       mid)
+                                       mid, self.serial)
             self.step += done
             remaining -= done
             self.max_overlap = max(self.max_overlap, md)
@@ -299,4 +340,5 @@ class Simulation:
         self._rebuild((old_start, cj.astype(np.int64), np.ascontiguousarray(cs)))
         # refresh which pairs touch (scratch forces: the saved f, t are the ones to integrate with)
         compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.springs,
-                       self.pair, self.touch, np.zeros_like(self.f), np.zeros_like(self.t), False)
+                       self.pair, self.touch, np.zeros_like(self.f), np.zeros_like(self.t), False,
+                       self.serial)

@@ -1,9 +1,10 @@
 """Verlet neighbour lists for an unbounded domain, O(N) memory whatever the spread.
 
-Grains are sorted by the key of their cell (edge = cutoff); each grain looks up the 27 cells
-around it by binary search in the sorted keys, so no grid over the bounding box is ever
-allocated. Only pairs i < j are kept, each grain's list sorted by j: the order of contacts, and so
-of force sums, then depends only on which pairs touch, never on when the list was rebuilt.
+Grains are sorted by the key of their cell (edge = cutoff); the occupied cells go into an
+open-addressing hash table (key → run of grains in sorted order), so each grain finds the 27 cells
+around it in O(1) and no grid over the bounding box is ever allocated. Only pairs i < j are kept,
+each grain's list sorted by j: the order of contacts, and so of force sums, then depends only on
+which pairs touch, never on when the list was rebuilt.
 """
 import math
 
@@ -13,30 +14,61 @@ from numba import njit, prange
 MAX_CELLS_PER_AXIS = 2_000_000  # keys stay inside int64 (2e6³ < 9.2e18): a spread of ~3 m at r = 0.76 µm
 
 
-@njit(cache=True)
-def _cell_keys(x, cutoff):
+@njit(cache=True, error_model="numpy")
+def _cells(x, cutoff):
+    """Cell key per grain, the sorted order, and a hash table of the occupied cells."""
     n = x.shape[0]
     inv = 1.0 / cutoff
     c = np.empty((n, 3), dtype=np.int64)
+    lo = np.full(3, np.iinfo(np.int64).max)
+    hi = np.full(3, np.iinfo(np.int64).min)
     for i in range(n):
         for d in range(3):
-            c[i, d] = int(math.floor(x[i, d] * inv))
-    lo = np.empty(3, dtype=np.int64)
+            k = int(math.floor(x[i, d] * inv))
+            c[i, d] = k
+            lo[d] = min(lo[d], k)
+            hi[d] = max(hi[d], k)
     ext = np.empty(3, dtype=np.int64)
     for d in range(3):
-        lo[d] = c[:, d].min() - 1
-        ext[d] = c[:, d].max() - lo[d] + 2
+        lo[d] -= 1
+        ext[d] = hi[d] - lo[d] + 2
     ok = ext[0] < MAX_CELLS_PER_AXIS and ext[1] < MAX_CELLS_PER_AXIS and ext[2] < MAX_CELLS_PER_AXIS
     keys = np.empty(n, dtype=np.int64)
     for i in range(n):
         keys[i] = ((c[i, 0] - lo[0]) * ext[1] + (c[i, 1] - lo[1])) * ext[2] + (c[i, 2] - lo[2])
-    return keys, ext, ok
+    order = np.argsort(keys, kind="mergesort")
+    size = 1
+    while size < 2 * n + 2:
+        size *= 2
+    table_key = np.full(size, -1, dtype=np.int64)
+    table_lo = np.zeros(size, dtype=np.int64)
+    table_hi = np.zeros(size, dtype=np.int64)
+    p = 0
+    while p < n:
+        k = keys[order[p]]
+        e = p + 1
+        while e < n and keys[order[e]] == k:
+            e += 1
+        h = _slot(k, size)
+        while table_key[h] != -1:
+            h = (h + 1) & (size - 1)
+        table_key[h] = k
+        table_lo[h] = p
+        table_hi[h] = e
+        p = e
+    return keys, order, ext, ok, table_key, table_lo, table_hi
 
 
-@njit(cache=True, parallel=True)
-def _scan(x, cutoff, keys, order, skeys, ext, start, out, count_only):
+@njit(cache=True, inline="always")
+def _slot(k, size):
+    return ((k * 0x9E3779B97F4A7C15) >> 17) & (size - 1)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _scan(x, cutoff, keys, order, ext, table_key, table_lo, table_hi, start, out, count_only):
     n = x.shape[0]
     c2 = cutoff * cutoff
+    size = table_key.shape[0]
     for i in prange(n):
         k0 = keys[i]
         m = 0
@@ -45,10 +77,13 @@ def _scan(x, cutoff, keys, order, skeys, ext, start, out, count_only):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):
                     k = k0 + (ox * ext[1] + oy) * ext[2] + oz
-                    p = np.searchsorted(skeys, k)
-                    while p < n and skeys[p] == k:
+                    h = _slot(k, size)
+                    while table_key[h] != -1 and table_key[h] != k:
+                        h = (h + 1) & (size - 1)
+                    if table_key[h] == -1:
+                        continue
+                    for p in range(table_lo[h], table_hi[h]):
                         j = order[p]
-                        p += 1
                         if j <= i:
                             continue
                         dx = x[j, 0] - x[i, 0]
@@ -70,18 +105,26 @@ def _scan(x, cutoff, keys, order, skeys, ext, start, out, count_only):
 def build_neighbors(x, cutoff):
     """Half neighbour list (i < j, |x_j − x_i| < cutoff) as CSR: (start[N+1], index[M])."""
     n = x.shape[0]
-    keys, ext, ok = _cell_keys(x, cutoff)
+    keys, order, ext, ok, tk, tlo, thi = _cells(x, cutoff)
     if not ok:
         raise FloatingPointError("grains spread over more than 2e6 neighbour cells along one axis")
-    order = np.argsort(keys, kind="mergesort")
-    skeys = keys[order]
     start = np.zeros(n + 1, dtype=np.int64)
     dummy = np.empty(0, dtype=np.int64)
-    _scan(x, cutoff, keys, order, skeys, ext, start, dummy, True)
+    _scan(x, cutoff, keys, order, ext, tk, tlo, thi, start, dummy, True)
     np.cumsum(start, out=start)
     index = np.empty(start[-1], dtype=np.int64)
-    _scan(x, cutoff, keys, order, skeys, ext, start, index, False)
+    _scan(x, cutoff, keys, order, ext, tk, tlo, thi, start, index, False)
     return start, index
+
+
+def spatial_order(x, cell):
+    """A permutation that puts grains of the same cell (edge `cell`) next to each other in memory.
+
+    Grains built by random attachment have random neighbours in index space; sorting them once
+    by cell key makes the force loop's memory accesses local. Physics does not depend on it.
+    """
+    keys, order, *_ = _cells(np.ascontiguousarray(x, dtype=np.float64), cell)
+    return order
 
 
 @njit(cache=True, parallel=True)

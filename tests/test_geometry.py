@@ -148,8 +148,10 @@ def test_placement_momentum_gap(small, n2, b):
     assert c2[1] - c1[1] == pytest.approx(b, abs=1e-15) and c2[2] - c1[2] == pytest.approx(0, abs=1e-15)
     d = cdist(x[origin == 0], x[origin == 1])  # independent brute force
     assert d.min() - 2 * R == pytest.approx(gap, abs=1e-12)
-    # rigid placement: internal distances unchanged
-    assert np.allclose(cdist(x[:n1], x[:n1]), cdist(x1, x1), rtol=0, atol=1e-18)
+    # rigid placement: internal distances unchanged (grains are reordered in memory, so compare
+    # the sorted distance sets)
+    assert np.allclose(np.sort(cdist(x[:n1], x[:n1]).ravel()), np.sort(cdist(x1, x1).ravel()),
+                       rtol=0, atol=1e-18)
 
 
 def test_collision_energy_t15(small):

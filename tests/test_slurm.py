@@ -127,13 +127,13 @@ def test_scancel_then_resume_from_checkpoint(tmp_path):
     from campaign.plan import expand, load_spec
     from campaign.db import register
     from campaign.scheduler import execute, slurm_overview
-    # long enough (about 5-10 s) to be cancelled after its first checkpoint
-    kw = dict(duration=30.0e-6, checkpoint_interval=3.0e-6, output_interval=0.5e-6)
+    # long enough (about 8 s on one core) to be killed well after its first checkpoint
+    kw = dict(duration=100.0e-6, checkpoint_interval=5.0e-6, output_interval=1.0e-6)
     spec = tiny_spec(tmp_path / "long.yaml", "slurm-long", [10.0], **kw)
     (tmp_path / "local").mkdir()
     (tmp_path / "slurm").mkdir()
     local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
-    cli("run", spec, db=local)
+    cli("run", spec, "--workers", "2", db=local)  # one thread, as the Slurm job (cpus_per_run=1)
     copy_cache(local, slurm)
 
     cs = load_spec(spec)
@@ -151,9 +151,11 @@ def test_scancel_then_resume_from_checkpoint(tmp_path):
     # the driver has returned; the job goes on. Cancel it once its first checkpoint exists.
     _wait(lambda: (wd / "checkpoint.npz").exists(), 120, "the first checkpoint")
     assert slurm_overview(engine) == {cs.name: {"queued": 0, "running": 1, "ended": 0}}
-    subprocess.run(["scancel", job], check=True)
-    _wait(lambda: _state(job) not in ("RUNNING", "COMPLETING", "PENDING", ""), 60, "the cancel")
-    assert _state(job) == "CANCELLED" and not (wd / "outcome.json").exists()
+    # SIGKILL at once: a plain scancel sends SIGTERM (which submitit ignores) and kills only
+    # KillWait seconds later, by when this tiny run may have finished
+    subprocess.run(["scancel", "--signal=KILL", "--full", job], check=True)
+    _wait(lambda: _state(job) not in ("RUNNING", "COMPLETING", "PENDING", ""), 60, "the kill")
+    assert not (wd / "outcome.json").exists(), "the run finished before it was killed"
     # status-time sync: the vanished run becomes interrupted, nothing is ingested
     assert slurm_overview(engine) == {}
     con = sqlite3.connect(slurm)
