@@ -1,0 +1,150 @@
+"""Crashes, kills and concurrent drivers with real processes and a real SQLite file: nothing lost."""
+import json
+import os
+import random
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-m", "campaign.cli"]
+
+MINI = """\
+name: mini
+aggregates: {n_grains: 40, filling_factor: 0.24, seed: 7}
+relaxation: {drag_duration: 0.2e-6, free_duration: 0.05e-6}
+geometries: [sph-sph, c-par-v]
+velocities: [2.5, 10.0]
+run: {duration: 0.6e-6, checkpoint_interval: 0.1e-6, output_interval: 0.05e-6}
+"""
+
+
+def cli(*args, db, check=True, timeout=300):
+    res = subprocess.run([*CLI, *map(str, args), "--db", str(db)], capture_output=True, text=True,
+                         cwd=db.parent, timeout=timeout)
+    if check and res.returncode != 0:
+        raise AssertionError(f"{args}: exit {res.returncode}\n{res.stdout}\n{res.stderr}")
+    return res
+
+
+def outcomes(db):
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT geometry, velocity, replica, status, n1, growth_ratio, n_fragments, "
+                       "n_monomers FROM results ORDER BY geometry, velocity").fetchall()
+    sizes = con.execute("SELECT r.geometry, r.velocity, f.size, f.count FROM fragment_sizes f "
+                        "JOIN runs r ON r.id = f.run_id ORDER BY 1, 2, 3").fetchall()
+    series = con.execute("SELECT r.geometry, r.velocity, t.step, t.n1, t.n_contacts, t.kinetic_energy "
+                         "FROM timeseries t JOIN runs r ON r.id = t.run_id ORDER BY 1, 2, 3").fetchall()
+    n_out = con.execute("SELECT COUNT(*), COUNT(DISTINCT run_id) FROM outcomes").fetchone()
+    assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    con.close()
+    return rows, sizes, series, n_out
+
+
+def fresh(tmp_path, name, reference_dir):
+    """A new folder with the spec and the reference's aggregate cache (saves the relaxations)."""
+    d = tmp_path / name
+    (d / "dustcollide-runs").mkdir(parents=True)
+    shutil.copytree(reference_dir / "dustcollide-runs" / "aggregates", d / "dustcollide-runs" / "aggregates")
+    (d / "mini.yaml").write_text(MINI)
+    return d
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    d = tmp_path_factory.mktemp("reference")
+    (d / "mini.yaml").write_text(MINI)
+    db = d / "dustcollide.sqlite"
+    cli("run", d / "mini.yaml", "--workers", "2", db=db)
+    return d, outcomes(db)
+
+
+def children(pid):
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as fh:
+            return [int(p) for p in fh.read().split()]
+    except OSError:
+        return []
+
+
+def test_kill_anywhere_then_resume(reference, tmp_path):
+    """SIGKILL of the driver or of a worker at ten random moments; resume finishes everything."""
+    ref_dir, expected = reference
+    rng = random.Random(2026)
+    for trial in range(10):
+        d = fresh(tmp_path, f"trial{trial}", ref_dir)
+        db = d / "dustcollide.sqlite"
+        proc = subprocess.Popen([*CLI, "run", str(d / "mini.yaml"), "--workers", "2", "--db", str(db)],
+                                cwd=d, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.5, 5.0))
+        victim = proc.pid
+        if trial % 2 and children(proc.pid):
+            kids = [k for c in children(proc.pid) for k in [c] + children(c)]
+            victim = rng.choice(kids)
+        try:
+            os.kill(victim, signal.SIGKILL)
+        except ProcessLookupError:
+            pass  # it had finished already: resume must then do nothing
+        proc.wait(timeout=120)
+        cli("resume", db=db, check=False)
+        cli("resume", db=db)  # a second resume finds nothing left, or finishes what a kill failed
+        got = outcomes(db)
+        assert got[0] == expected[0], f"trial {trial}"
+        assert got[1:] == expected[1:], f"trial {trial}"
+        assert got[3] == (4, 4)
+        for f in (d / "dustcollide-runs" / "mini").glob("*/outcome.json"):
+            json.loads(f.read_text())  # complete, never half-written
+
+
+def test_numerical_failure_marks_the_run_failed_and_others_go_on(reference, tmp_path):
+    ref_dir, _ = reference
+    d = fresh(tmp_path, "soft", ref_dir)
+    # at 2000 m/s grains overlap past the safe bound (0.1 r) within a few steps of touching
+    spec = MINI.replace("name: mini", "name: soft").replace("[2.5, 10.0]", "[2.5, 2000.0]")
+    spec = spec.replace("duration: 0.6e-6", "duration: 0.3e-6")
+    (d / "soft.yaml").write_text(spec)
+    db = d / "dustcollide.sqlite"
+    res = cli("run", d / "soft.yaml", "--workers", "2", db=db, check=False)
+    assert res.returncode == 1
+    con = sqlite3.connect(db)
+    rows = dict(((g, v), (s, e)) for g, v, s, e in con.execute(
+        "SELECT geometry, velocity, status, error FROM results"))
+    con.close()
+    for g in ("sph-sph", "c-par-v"):
+        assert rows[(g, 2.5)][0] == "done"
+        status, error = rows[(g, 2000.0)]
+        assert status == "failed" and "overlap" in error and "step" in error
+
+
+def test_two_drivers_never_run_a_run_twice(reference, tmp_path):
+    ref_dir, expected = reference
+    d = fresh(tmp_path, "two", ref_dir)
+    db = d / "dustcollide.sqlite"
+    cli("plan", d / "mini.yaml", db=db)
+    procs = [subprocess.Popen([*CLI, "run", str(d / "mini.yaml"), "--workers", "1", "--db", str(db)],
+                              cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    # status and query answer while the campaign runs
+    seen = []
+    while any(p.poll() is None for p in procs):
+        st = cli("status", "--json", db=db)
+        q = cli("query", "SELECT COUNT(*) AS n FROM results WHERE status = 'done'", "--json", db=db)
+        seen.append((json.loads(st.stdout), json.loads(q.stdout)))
+        time.sleep(0.3)
+    for p in procs:
+        out, err = p.communicate()
+        assert p.returncode == 0, err
+        assert "locked" not in err
+    assert seen
+    got = outcomes(db)
+    assert got[:3] == expected[:3]
+    con = sqlite3.connect(db)
+    assert {a for (a,) in con.execute("SELECT attempts FROM runs")} == {1}  # each run ran once
+    con.close()
