@@ -130,14 +130,17 @@ def _kick(v, w, f, t, hm, hi):
 
 
 @njit(cache=True, parallel=True)
-def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2):
+def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, kicks):
+    """`kicks` half kicks (1, or 2 = the end of one step and the start of the next, fused into
+    one pass with the same arithmetic), then the drift; returns whether a rebuild is due."""
     n = x.shape[0]
     moved = np.zeros(n, dtype=np.uint8)
     for i in prange(n):
         d2 = 0.0
         for d in range(3):
-            v[i, d] += hm * f[i, d]
-            w[i, d] += hi * t[i, d]
+            for _ in range(kicks):
+                v[i, d] += hm * f[i, d]
+                w[i, d] += hi * t[i, d]
             x[i, d] += dt * v[i, d]
             e = x[i, d] - x_build[i, d]
             d2 += e * e
@@ -158,19 +161,22 @@ def advance(x, v, w, f, t, P, start, index, springs, pair, touch, x_build, half_
     hi = 0.5 * dt / P[INERTIA]
     done = 0
     maxdelta = 0.0
-    while done < nsteps:
-        if not mid_step:
-            if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2):
-                return done, NEED_REBUILD, maxdelta
-        mid_step = False
+    if not mid_step:
+        if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, 1):
+            return done, NEED_REBUILD, maxdelta
+    while True:
         md = compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, True, serial)
         if md > maxdelta:
             maxdelta = md
-        _kick(v, w, f, t, hm, hi)
         done += 1
         if md > P[DELTA_MAX]:
+            _kick(v, w, f, t, hm, hi)
             return done, OVERLAP_TOO_LARGE, maxdelta
-    return done, OK, maxdelta
+        if done >= nsteps:
+            _kick(v, w, f, t, hm, hi)
+            return done, OK, maxdelta
+        if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, 2):
+            return done, NEED_REBUILD, maxdelta
 
 
 @njit(cache=True)
