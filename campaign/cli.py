@@ -131,6 +131,38 @@ def _finish(engine, counts, as_json):
         raise typer.Exit(1)
 
 
+def _check_folders(rows, retry_limit) -> None:
+    """Pre-flight over the run folders of the runs about to execute; reads only."""
+    from campaign.worker import check_run_folder
+    for status, attempts, workdir in rows:
+        if workdir and (status in ("pending", "interrupted", "running")
+                        or (status == "failed" and (attempts or 0) < retry_limit)):
+            check_run_folder(workdir)
+
+
+def _preflight_run(spec_path: Path, db: str, workdir: Optional[Path], retry_limit: int) -> None:
+    """For `run`: validate the spec and check the run folders before the database is touched."""
+    from campaign.db import Run, database_url, open_database
+    from campaign.plan import expand, load_spec
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+    spec = load_spec(spec_path)
+    runs = expand(spec)
+    known = {}
+    url = database_url(db)
+    if not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists():
+        engine = open_database(db, create=True)
+        try:
+            with Session(engine) as s:
+                known = {k: (st, a, w) for k, st, a, w in s.execute(
+                    select(Run.key, Run.status, Run.attempts, Run.workdir)
+                    .where(Run.key.in_([r.key for r in runs]))).all()}
+        finally:
+            engine.dispose()
+    root = _workroot(db, workdir) / spec.name
+    _check_folders([known.get(r.key, ("pending", 0, str(root / r.key[:16]))) for r in runs], retry_limit)
+
+
 @app.command()
 def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optional[str] = DbOpt,
         workers: int = typer.Option(1, "--workers", min=1, help="worker processes"),
@@ -138,6 +170,7 @@ def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optio
         workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
     """Plan if needed, then run every run not yet done (done runs are skipped)."""
     db = _db(db)
+    _preflight_run(spec, db, workdir, 3)
     cs, _, engine, _, _ = _plan(spec, db, workdir)
     counts = _execute(engine, db, workdir, [cs.name], executor, workers, as_json, 3)
     _finish(engine, counts, as_json)
@@ -150,9 +183,22 @@ def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers"
            retry_limit: int = typer.Option(3, "--retry-limit", min=1, help="attempts per failed run"),
            workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
     """Finish interrupted, pending and failed runs from their checkpoints."""
-    from campaign.db import open_database
+    from campaign.db import Campaign, Run, open_database
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
     db = _db(db)
     engine = open_database(db, create=False)
+    with Session(engine) as s:
+        if campaign is not None:
+            names = list(s.scalars(select(Campaign.name)))
+            if campaign not in names:
+                raise UserError(f"--campaign {campaign!r}: unknown campaign; the database holds "
+                                f"{', '.join(names) or 'none'}")
+        q = select(Run.status, Run.attempts, Run.workdir).join(Campaign)
+        if campaign is not None:
+            q = q.where(Campaign.name == campaign)
+        rows = s.execute(q).all()
+    _check_folders(rows, retry_limit)
     counts = _execute(engine, db, workdir, [campaign] if campaign else None, executor, workers,
                       as_json, retry_limit)
     _finish(engine, counts, as_json)
@@ -207,25 +253,63 @@ def export(run: str = typer.Argument(..., help="run key or unique key prefix"),
     _emit({"path": str(path)}, as_json, str(path))
 
 
-_READ_ONLY = re.compile(r"^\s*(select|with|values|explain)\b", re.I)
+_QUERY_EXPECTED = "expected one read-only statement (SELECT, WITH ... SELECT, VALUES, EXPLAIN or a read-only PRAGMA)"
+_SQL_TOKENS = re.compile(r"""'(?:[^']|'')*'|"(?:[^"]|"")*"|`[^`]*`|\[[^\]]*\]|--[^\n]*|/\*.*?(?:\*/|$)|;""", re.S)
+_PRAGMA = re.compile(r"^pragma\s+(?:(?:main|temp)\s*\.\s*)?(\w+)\s*(?:(=)\s*(.*)|\(\s*(.*?)\s*\))?\s*$", re.I | re.S)
+
+
+def _check_read_only_sql(sql: str) -> str:
+    """Refuse what is not one read-only statement, before the database is opened; returns it."""
+    parts, last = [], 0
+    for m in _SQL_TOKENS.finditer(sql):  # literals and comments cannot hide a ';' or a keyword
+        tok = m.group(0)
+        if tok == ";":
+            parts.append(sql[last:m.start()])
+            last = m.end()
+    parts.append(sql[last:])
+    statements = [p for p in parts if _SQL_TOKENS.sub(" ", p).strip()]
+    if len(statements) != 1:
+        raise UserError(f"query: {len(statements)} statements given; {_QUERY_EXPECTED}")
+    bare = _SQL_TOKENS.sub(lambda m: " " if m.group(0).startswith(("--", "/*")) else m.group(0),
+                           statements[0]).strip()
+    word = (re.match(r"\w+", bare) or [""])[0].lower()
+    if word == "pragma":
+        from campaign.db import pragma_is_read_only
+        m = _PRAGMA.match(bare)
+        if not m or m.group(2) or not pragma_is_read_only(m.group(1), m.group(4) or None):
+            raise UserError(f"query: {bare.splitlines()[0][:60]!r} is refused: only PRAGMAs that read "
+                            f"(e.g. PRAGMA table_info(runs), PRAGMA user_version), never one that sets a value")
+    elif word not in ("select", "with", "values", "explain"):
+        raise UserError(f"query: {word.upper() or 'an empty statement'} is refused; {_QUERY_EXPECTED}")
+    return statements[0]
 
 
 @app.command()
 def query(sql: str = typer.Argument(..., help="one read-only SQL statement"), db: Optional[str] = DbOpt,
           csv: bool = typer.Option(False, "--csv"), as_json: bool = JsonOpt):
-    """Read-only SQL over the results (e.g. SELECT * FROM results)."""
+    """Read-only SQL over the results (e.g. SELECT * FROM results); also PRAGMA table_info(TABLE)."""
     import pandas as pd
     from sqlalchemy import text
     from sqlalchemy.exc import DBAPIError
     from campaign.db import read_only_engine
-    if not _READ_ONLY.match(sql) or ";" in sql.strip().rstrip(";"):
-        raise UserError("query: expected one read-only statement (SELECT, WITH, VALUES or EXPLAIN)")
+    statement = _check_read_only_sql(sql)
     engine = read_only_engine(_db(db))
     try:
         with engine.connect() as conn:
-            df = pd.read_sql_query(text(sql), conn)
-    except DBAPIError as exc:
-        raise UserError(f"query: {str(exc.orig).splitlines()[0]}") from None
+            raw = conn.connection.dbapi_connection
+            try:
+                result = conn.execute(text(statement))
+                if not result.returns_rows:
+                    raise UserError(f"query: the statement returns no rows; {_QUERY_EXPECTED}")
+                df = pd.DataFrame(result.fetchall(), columns=list(result.keys()))
+            except DBAPIError as exc:
+                refused = getattr(raw, "refused", None)
+                if refused:
+                    raise UserError(f"query: refused: the statement would {refused[0]} "
+                                    f"(the database is opened read-only); {_QUERY_EXPECTED}") from None
+                raise UserError(f"query: {str(exc.orig).splitlines()[0]}") from None
+    finally:
+        engine.dispose()
     if as_json:
         sys.stdout.write(df.to_json(orient="records") + "\n")
     elif csv:
@@ -289,16 +373,17 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
 
 def main() -> None:
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False)  # returns the exit code of typer.Exit here
+        sys.exit(rc if isinstance(rc, int) else 0)
     except UserError as exc:
-        typer.echo(f"error: {exc}", err=True)
+        typer.echo("error: " + " ".join(str(exc).split("\n")), err=True)  # always one line
         sys.exit(2)
     except KeyboardInterrupt:
         sys.exit(130)
     except Exception as exc:
         # typer's Exit/Abort and click's usage errors (typer may vendor click: no import here)
         if hasattr(exc, "format_message"):
-            typer.echo(f"error: {exc.format_message()}", err=True)
+            typer.echo("error: " + " ".join(exc.format_message().split("\n")), err=True)
             sys.exit(getattr(exc, "exit_code", 2) or 2)
         if type(exc).__name__ in ("Exit", "Abort"):
             sys.exit(getattr(exc, "exit_code", 130))

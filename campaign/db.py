@@ -14,7 +14,7 @@ from typing import Optional
 from sqlalchemy import (JSON, Float, ForeignKey, Integer, String, Text, create_engine, event,
                         inspect, select, text)
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
 from campaign.errors import UserError
@@ -153,16 +153,76 @@ def _sqlite_pragmas(engine: Engine) -> None:
         cur.close()
 
 
+def _sqlite_uri(path: Path, **params) -> str:
+    from urllib.parse import quote
+    query = "&".join(f"{k}={v}" for k, v in params.items())
+    return f"file:{quote(str(path))}?{query}"
+
+
+def _check_tables(db: str, tables, version_of, create: bool) -> bool:
+    """Raise UserError unless the tables are a dustcollide schema of this version; True if empty."""
+    if "meta" in tables:
+        version = version_of()
+        if version != SCHEMA_VERSION:
+            newer = "newer" if version > SCHEMA_VERSION else "older"
+            raise UserError(f"{db}: database schema version {version} ({newer}); this dustcollide "
+                            f"reads version {SCHEMA_VERSION} (use a matching dustcollide)")
+        return False
+    if tables:
+        raise UserError(f"{db}: not a dustcollide database (it holds tables {', '.join(sorted(tables)[:3])}"
+                        f"{', ...' if len(tables) > 3 else ''}; expected one made by `dustcollide plan`)")
+    if not create:
+        raise UserError(f"{db}: empty database (run `dustcollide plan` or `run` first)")
+    return True
+
+
+def inspect_sqlite(path: Path, db: str, create: bool = False) -> bool:
+    """Check an existing SQLite file without writing to it (not even its journal mode).
+
+    Without a -wal file every page is in the main file, so it is read as immutable (no -wal or
+    -shm is left behind); with one, another connection may hold it: read it with mode=ro.
+    Returns True when the file is an empty database (only then may `create` fill it)."""
+    import sqlite3
+    if path.is_dir():
+        raise UserError(f"{path}: is a folder; expected a dustcollide database file")
+    wal = Path(f"{path}-wal")
+    params = {"mode": "ro"} if wal.exists() else {"mode": "ro", "immutable": 1}
+    try:
+        conn = sqlite3.connect(_sqlite_uri(path, **params), uri=True, timeout=30)
+    except sqlite3.Error as exc:
+        raise UserError(f"{path}: cannot open database ({exc})") from None
+    try:
+        tables = [r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")]
+
+        def version_of() -> int:
+            row = conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            try:
+                return int(row[0]) if row else 0
+            except (TypeError, ValueError):
+                return 0
+        return _check_tables(db, tables, version_of, create)
+    except sqlite3.DatabaseError as exc:
+        if "not a database" in str(exc) or "malformed" in str(exc):
+            raise UserError(f"{path}: not a dustcollide database (not an SQLite file: {exc})") from None
+        raise UserError(f"{path}: cannot read database ({exc})") from None
+    finally:
+        conn.close()
+
+
 def open_database(db: str, create: bool = True) -> Engine:
-    """Open (and if asked create) the database; refuse one of another schema version."""
+    """Open (and if asked create) the database; refuse one of another schema version.
+
+    A refused SQLite file is only ever read (see inspect_sqlite), so it stays byte-identical."""
     url = database_url(db)
     if url.startswith("sqlite:///"):
         path = Path(url.removeprefix("sqlite:///"))
-        if not create and not path.exists():
+        if path.exists():
+            inspect_sqlite(path, db, create)
+        elif not create:
             raise UserError(f"{path}: no such database (run `dustcollide plan` or `run` first)")
-        if create and not path.parent.is_dir():
-            raise UserError(f"{path.parent}: database folder does not exist")
-        if create and not path.exists() and not os.access(path.parent, os.W_OK):
+        elif not path.parent.is_dir():
+            raise UserError(f"{path.parent}: database folder does not exist (expected an existing folder)")
+        elif not os.access(path.parent, os.W_OK):
             raise UserError(f"{path.parent}: database folder is not writable")
     engine = create_engine(url)
     if url.startswith("sqlite"):
@@ -170,20 +230,15 @@ def open_database(db: str, create: bool = True) -> Engine:
     try:
         with engine.connect() as conn:
             tables = inspect(conn).get_table_names()
-            if "meta" in tables:
+
+            def version_of() -> int:
                 row = conn.execute(text("SELECT value FROM meta WHERE key='schema_version'")).first()
-                version = int(row[0]) if row else 0
-                if version != SCHEMA_VERSION:
-                    raise UserError(f"{db}: database schema version {version}, this dustcollide "
-                                    f"reads version {SCHEMA_VERSION} (use a matching dustcollide)")
-            elif tables:
-                raise UserError(f"{db}: not a dustcollide database (tables {tables[:3]}...)")
-            elif create:
-                _create(engine)
-            else:
-                raise UserError(f"{db}: empty database (run `dustcollide plan` or `run` first)")
-    except OperationalError as exc:
-        raise UserError(f"{db}: cannot open database: {exc.orig}") from None
+                return int(row[0]) if row else 0
+            empty = _check_tables(db, tables, version_of, create)
+        if empty:
+            _create(engine)
+    except DBAPIError as exc:
+        raise UserError(f"{db}: cannot open database: {str(exc.orig).splitlines()[0]}") from None
     return engine
 
 
@@ -268,20 +323,72 @@ def status_counts(engine: Engine) -> dict:
 
 
 def read_only_engine(db: str) -> Engine:
-    """An engine that cannot write: SQLite opened with mode=ro; elsewhere read-only transactions."""
+    """An engine that cannot write: SQLite opened with mode=ro, query_only and an authorizer that
+    allows nothing but reading (see READ_ONLY_PRAGMAS); elsewhere read-only transactions."""
     url = database_url(db)
     if url.startswith("sqlite:///"):
         path = Path(url.removeprefix("sqlite:///"))
         if not path.exists():
-            raise UserError(f"{path}: no such database")
+            raise UserError(f"{path}: no such database (run `dustcollide plan` or `run` first)")
+        inspect_sqlite(path, db, create=False)
         engine = create_engine("sqlite://", creator=lambda: _sqlite_ro(path))
     else:
         engine = create_engine(url, execution_options={"postgresql_readonly": True})
     return engine
 
 
+# PRAGMAs a query may use. Table-valued ones may take an argument (a table or index name);
+# the settings may only be read (bare `PRAGMA user_version`), never given a value.
+READ_ONLY_PRAGMAS_WITH_ARG = frozenset({
+    "table_info", "table_xinfo", "table_list", "index_list", "index_info", "index_xinfo",
+    "foreign_key_list", "foreign_key_check", "integrity_check", "quick_check"})
+READ_ONLY_PRAGMAS_BARE = READ_ONLY_PRAGMAS_WITH_ARG | frozenset({
+    "user_version", "schema_version", "application_id", "journal_mode", "page_size", "page_count",
+    "freelist_count", "encoding", "database_list", "collation_list", "function_list",
+    "module_list", "pragma_list", "compile_options", "foreign_keys", "query_only",
+    "read_uncommitted"})
+
+
+def pragma_is_read_only(name: str, arg) -> bool:
+    name = (name or "").lower()
+    if arg is None:
+        return name in READ_ONLY_PRAGMAS_BARE
+    return name in READ_ONLY_PRAGMAS_WITH_ARG
+
+
+def _authorizer(refused: list):
+    import sqlite3
+    allowed = {sqlite3.SQLITE_SELECT, sqlite3.SQLITE_READ, sqlite3.SQLITE_FUNCTION,
+               getattr(sqlite3, "SQLITE_RECURSIVE", 33)}
+    actions = ("CREATE_INDEX", "CREATE_TABLE", "CREATE_TEMP_INDEX", "CREATE_TEMP_TABLE",
+               "CREATE_TEMP_TRIGGER", "CREATE_TEMP_VIEW", "CREATE_TRIGGER", "CREATE_VIEW", "DELETE",
+               "DROP_INDEX", "DROP_TABLE", "DROP_TEMP_INDEX", "DROP_TEMP_TABLE", "DROP_TEMP_TRIGGER",
+               "DROP_TEMP_VIEW", "DROP_TRIGGER", "DROP_VIEW", "INSERT", "PRAGMA", "TRANSACTION",
+               "UPDATE", "ATTACH", "DETACH", "ALTER_TABLE", "REINDEX", "ANALYZE",
+               "CREATE_VTABLE", "DROP_VTABLE", "SAVEPOINT")
+    names = {getattr(sqlite3, f"SQLITE_{n}"): n for n in actions if hasattr(sqlite3, f"SQLITE_{n}")}
+
+    def check(action, arg1, arg2, _db_name, _trigger):
+        if action in allowed:
+            return sqlite3.SQLITE_OK
+        if action == sqlite3.SQLITE_PRAGMA and pragma_is_read_only(arg1, arg2):
+            return sqlite3.SQLITE_OK
+        what = names.get(action, str(action))
+        refused.append(f"PRAGMA {arg1}{'' if arg2 is None else '=' + str(arg2)}"
+                       if action == sqlite3.SQLITE_PRAGMA else what.replace("_", " ").lower())
+        return sqlite3.SQLITE_DENY
+    return check
+
+
 def _sqlite_ro(path: Path):
     import sqlite3
-    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+
+    class ReadOnlyConnection(sqlite3.Connection):
+        refused: list  # what the authorizer denied, for the error message
+
+    conn = sqlite3.connect(_sqlite_uri(path, mode="ro"), uri=True, timeout=30,
+                           factory=ReadOnlyConnection)
     conn.execute("PRAGMA query_only = ON")
+    conn.refused = []
+    conn.set_authorizer(_authorizer(conn.refused))
     return conn

@@ -1,10 +1,13 @@
 """Load a YAML campaign spec and expand it into run specs with content-hashed keys."""
 from __future__ import annotations
 
+import re
+import types
+import typing
 from pathlib import Path
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from campaign.errors import UserError
 from kernel import KERNEL_VERSION
@@ -31,33 +34,108 @@ def _line_of(node, loc) -> int | None:
     return line
 
 
-def format_validation_error(err: ValidationError, source: str, root=None) -> str:
+_UNION_TAGS = {"str", "float", "int", "bool", "dict", "list", "tuple", "none"}
+# a message that starts with a field path ("run.dt=5e-09 s: ...", "aspect_ratio: required ...")
+_MSG_PATH = re.compile(r"^([A-Za-z_]\w*(?:\.\w+)*)(?:=(.*?))?: (.*)$", re.S)
+
+
+def _is_union_tag(part) -> bool:
+    return isinstance(part, str) and (part in _UNION_TAGS or part.startswith(("function-", "Geometry"))
+                                      or "[" in part)
+
+
+def _fields_at(model, loc) -> list[str] | None:
+    """Field names of the model reached by following loc from `model` (None if not a model)."""
+    tp = model
+    for part in loc:
+        tp = _unwrap(tp, part)
+        if tp is None:
+            return None
+    tp = _unwrap(tp, None)
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return list(tp.model_fields)
+    return None
+
+
+def _unwrap(tp, part):
+    """The type one step into tp: a model's field (part: str) or a container's item (part: int)."""
+    while True:
+        origin = typing.get_origin(tp)
+        if origin is typing.Annotated:
+            tp = typing.get_args(tp)[0]
+        elif origin in (typing.Union, types.UnionType):
+            args = [a for a in typing.get_args(tp) if a is not type(None)]
+            models = [a for a in args if isinstance(a, type) and issubclass(a, BaseModel)]
+            tp = (models or args)[0]
+        elif isinstance(part, int) and origin in (list, tuple):
+            tp = typing.get_args(tp)[0]
+            part = None
+        elif isinstance(part, str) and isinstance(tp, type) and issubclass(tp, BaseModel):
+            field = tp.model_fields.get(part)
+            if field is None:
+                return None
+            tp, part = field.annotation, None
+        else:
+            return tp if part is None else None
+
+
+def _got(value) -> str:
+    if isinstance(value, (int, float, str, bool)) or value is None:
+        text = repr(value)
+        return f" (got {text[:40]}{'...' if len(text) > 40 else ''})"
+    return ""
+
+
+def format_validation_error(err: ValidationError, source: str, root=None, model=CampaignSpec) -> str:
+    """One line: `FILE[:LINE]: dotted.field.path: what was expected`, for the first error."""
     e = err.errors()[0]
-    loc = tuple(p for p in e["loc"] if not (isinstance(p, str) and p.startswith(("function-", "str", "Geometry"))))
-    field = ".".join(str(p) for p in loc) or "(top level)"
+    loc = [p for p in e["loc"] if not _is_union_tag(p)]
     msg = e["msg"].removeprefix("Value error, ")
+    got = ""
+    if e["type"] == "extra_forbidden":
+        fields = _fields_at(model, loc[:-1])
+        msg = "unknown field" + (f"; expected one of {', '.join(fields)}" if fields else "")
+    elif e["type"] == "value_error":
+        m = _MSG_PATH.match(msg)
+        if m:  # the validator named the field: extend the location by it
+            path = m.group(1).split(".")
+            if loc and path[0] == str(loc[-1]):
+                path = path[1:]
+            loc += [int(p) if p.isdigit() else p for p in path]
+            msg = m.group(3)
+            if m.group(2) is not None:
+                got = f" (got {m.group(2)})"
+    else:
+        got = _got(e.get("input"))
+    field = ".".join(str(p) for p in loc) or "(top level)"
     where = source
     line = _line_of(root, loc) if root is not None else None
     if line:
         where += f":{line}"
     more = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
-    return f"{where}: {field}: {msg}{more}"
+    return " ".join(f"{where}: {field}: {msg}{got}{more}".split("\n"))
 
 
 def load_spec(path) -> CampaignSpec:
     p = Path(path)
     if not p.is_file():
-        raise UserError(f"{p}: no such spec file (expected a YAML campaign spec)")
-    text = p.read_text()
+        what = "is a folder" if p.is_dir() else "no such spec file"
+        raise UserError(f"{p}: {what} (expected a YAML campaign spec)")
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{p}: cannot read the spec file ({exc}); expected a YAML campaign spec") from None
     try:
         root = yaml.compose(text)
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{p}:{mark.line + 1}" if mark else str(p)
-        raise UserError(f"{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise UserError(f"{where}: invalid YAML: {problem}") from None
     if not isinstance(data, dict):
-        raise UserError(f"{p}: expected a mapping of campaign fields at the top level")
+        raise UserError(f"{p}: (top level): expected a mapping of campaign fields (name, geometries, "
+                        f"velocities, ...), got {type(data).__name__ if data is not None else 'an empty document'}")
     try:
         return CampaignSpec.model_validate(data)
     except ValidationError as err:

@@ -158,3 +158,43 @@ def run_one(spec_json: str, workdir: str, cache_dir: str, threads: int = 1) -> s
     os.replace(tmp, wd / "final.npz")
     write_atomic(outcome_path, outcome.model_dump_json())
     return str(outcome_path)
+
+
+CHECKPOINT_ARRAYS = ("x", "v", "w", "f", "t", "step", "max_overlap", "contact_i", "contact_j", "springs")
+
+
+def check_run_folder(workdir) -> None:
+    """Pre-flight for a run about to be executed: its outcome.json, checkpoint.npz and
+    timeseries.json, where present, must be readable. Reads only; raises UserError naming the
+    file and what to do, so the driver can refuse before it changes anything."""
+    from campaign.errors import UserError
+    wd = Path(workdir)
+    outcome = wd / "outcome.json"
+    if outcome.exists():
+        try:
+            RunOutcome.model_validate_json(outcome.read_bytes())
+        except (ValueError, OSError) as exc:
+            reason = " ".join(str(exc).split())[:120]
+            raise UserError(f"{outcome}: corrupted outcome file ({reason}); delete it to rerun that "
+                            f"run from its last checkpoint") from None
+        return  # a finished run: its outcome is ingested, its checkpoint no longer matters
+    ckpt, ts = wd / "checkpoint.npz", wd / "timeseries.json"
+    if ckpt.exists():
+        restart = (f"delete {ckpt.name} and {ts.name} in {wd} to restart that run from the beginning")
+        try:
+            with np.load(ckpt) as z:
+                missing = [k for k in CHECKPOINT_ARRAYS if k not in z.files]
+                if missing:
+                    raise ValueError(f"lacks the arrays {', '.join(missing)}")
+                for k in CHECKPOINT_ARRAYS:
+                    z[k]  # read every array: a truncated member fails here
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            reason = " ".join(str(exc).split())[:120] or type(exc).__name__
+            raise UserError(f"{ckpt}: corrupted checkpoint ({reason}); {restart}") from None
+        try:
+            rows = json.loads(ts.read_text())
+            if not isinstance(rows, list) or not all(isinstance(r, dict) and "step" in r for r in rows):
+                raise ValueError("expected a list of time-series rows")
+        except (OSError, ValueError) as exc:
+            reason = " ".join(str(exc).split())[:120]
+            raise UserError(f"{ts}: corrupted time series of the checkpoint ({reason}); {restart}") from None

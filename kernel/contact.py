@@ -76,7 +76,7 @@ def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
     return sx, sy, sz
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
                    s, q, P):
     """Forces of one touching contact (L < 2r). d = x_j − x_i, vr = v_j − v_i.

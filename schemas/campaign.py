@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Literal, Optional, Union
+import math
+from typing import Annotated, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError,
+                      field_validator, model_validator)
 
 from schemas.geometry import FillingFactor, Geometry, GrainCount, preset
-from schemas.material import Material, material_preset
+from schemas.material import MATERIAL_PRESETS, Material, material_preset
 from schemas.relaxation import RelaxationProtocol
 
 _CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -28,8 +30,46 @@ class MaterialChoice(BaseModel):
     preset: str = "silica-0.76um"
     overrides: dict[str, Union[float, bool, str]] = Field(default_factory=dict)
 
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, v):
+        if v not in MATERIAL_PRESETS:
+            raise ValueError(f"unknown material preset {v!r}; expected one of {', '.join(sorted(MATERIAL_PRESETS))}")
+        return v
+
+    @field_validator("overrides", mode="before")
+    @classmethod
+    def _known_fields(cls, v):
+        # errors start with the field path (overrides.NAME): they name the field, not the union member
+        if not isinstance(v, dict):
+            return v
+        for name, value in v.items():
+            if name not in Material.model_fields:
+                raise ValueError(f"overrides.{name}: unknown material field; expected one of "
+                                 f"{', '.join(Material.model_fields)}")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"overrides.{name}={value!r}: expected a finite number")
+            if not isinstance(value, (int, float, bool, str)):
+                raise ValueError(f"overrides.{name}={value!r}: expected a number, true/false or a string")
+        return v
+
+    @model_validator(mode="after")
+    def _material_valid(self):
+        try:
+            self.material()
+        except ValidationError as err:
+            e = err.errors()[0]
+            field = ".".join(str(p) for p in e["loc"])
+            raise ValueError(f"overrides.{field}: {e['msg'].removeprefix('Value error, ')}") from None
+        return self
+
     def material(self) -> Material:
         return material_preset(self.preset, **self.overrides)
+
+
+def _geometry_or_slug(value):
+    """A geometry item of a spec: a Table 1 slug (str) or a full geometry (mapping)."""
+    return preset(value) if isinstance(value, str) else value
 
 
 class AggregateDefaults(BaseModel):
@@ -59,7 +99,8 @@ class RunControl(BaseModel):
     @model_validator(mode="after")
     def _duration_covers_a_step(self):
         if self.duration < self.dt:
-            raise ValueError(f"duration {self.duration:g} s is shorter than one time step dt={self.dt:g} s")
+            raise ValueError(f"duration={self.duration:g} s: expected at least one time step "
+                             f"(dt={self.dt:g} s)")
         return self
 
     def steps(self, interval: float) -> int:
@@ -86,7 +127,8 @@ class CampaignSpec(BaseModel):
     material: MaterialChoice = MaterialChoice()
     aggregates: AggregateDefaults = AggregateDefaults()
     relaxation: RelaxationProtocol = RelaxationProtocol()
-    geometries: list[Union[str, Geometry]] = Field(min_length=1)
+    geometries: list[Annotated[Geometry, BeforeValidator(_geometry_or_slug)]] = Field(
+        min_length=1, description="Table 1 slugs or full geometries")
     velocities: list[float] = Field(min_length=1, description="relative speeds v [m/s]")
     replicas: int = Field(1, ge=1)
     run: RunControl = RunControl()
@@ -94,12 +136,11 @@ class CampaignSpec(BaseModel):
 
     @field_validator("geometries")
     @classmethod
-    def _known_geometries(cls, v):
-        out = [preset(g) if isinstance(g, str) else g for g in v]
-        slugs = [g.slug for g in out]
+    def _unique_geometries(cls, v):
+        slugs = [g.slug for g in v]
         if len(set(slugs)) != len(slugs):
-            raise ValueError(f"geometry slugs repeat: {slugs}")
-        return out
+            raise ValueError(f"geometry slugs repeat: {slugs}; expected each geometry once")
+        return v
 
     @field_validator("velocities")
     @classmethod
@@ -108,7 +149,7 @@ class CampaignSpec(BaseModel):
             if not x > 0:
                 raise ValueError(f"velocity {x} m/s: expected a positive relative speed")
         if len(set(v)) != len(v):
-            raise ValueError("velocities repeat")
+            raise ValueError(f"velocities repeat: {v}; expected each velocity once")
         return v
 
     @model_validator(mode="after")
@@ -118,7 +159,8 @@ class CampaignSpec(BaseModel):
             raise ValueError(f"run.dt={self.run.dt:g} s: expected at most a tenth of the contact "
                              f"period ({limit:g} s)")
         if self.relaxation.dt > limit:
-            raise ValueError(f"relaxation.dt={self.relaxation.dt:g} s: expected at most {limit:g} s")
+            raise ValueError(f"relaxation.dt={self.relaxation.dt:g} s: expected at most a tenth of "
+                             f"the contact period ({limit:g} s)")
         return self
 
     @property
