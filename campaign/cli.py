@@ -133,10 +133,14 @@ def _finish(engine, counts, as_json):
 
 def _check_folders(rows, retry_limit) -> None:
     """Pre-flight over the run folders of the runs about to execute; reads only."""
-    from campaign.worker import check_run_folder
-    for status, attempts, workdir in rows:
-        if workdir and (status in ("pending", "interrupted", "running")
-                        or (status == "failed" and (attempts or 0) < retry_limit)):
+    run_files = ("outcome.json", "checkpoint.npz", "timeseries.json")
+    todo = [w for status, attempts, w in rows
+            if w and (status in ("pending", "interrupted", "running")
+                      or (status == "failed" and (attempts or 0) < retry_limit))
+            and any(os.path.exists(os.path.join(w, f)) for f in run_files)]
+    if todo:  # campaign.worker imports the kernel: only when there is a run file to check
+        from campaign.worker import check_run_folder
+        for workdir in todo:
             check_run_folder(workdir)
 
 

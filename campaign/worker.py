@@ -171,8 +171,17 @@ def check_run_folder(workdir) -> None:
     wd = Path(workdir)
     outcome = wd / "outcome.json"
     if outcome.exists():
+        from pydantic import ValidationError
         try:
-            RunOutcome.model_validate_json(outcome.read_bytes())
+            try:
+                data = json.loads(outcome.read_bytes())
+            except ValueError as exc:
+                raise ValueError(f"not valid JSON: {exc}") from None
+            try:
+                RunOutcome.model_validate(data)
+            except ValidationError as exc:
+                e = exc.errors()[0]
+                raise ValueError(f"{'.'.join(map(str, e['loc'])) or 'top level'}: {e['msg']}") from None
         except (ValueError, OSError) as exc:
             reason = " ".join(str(exc).split())[:120]
             raise UserError(f"{outcome}: corrupted outcome file ({reason}); delete it to rerun that "
@@ -182,7 +191,9 @@ def check_run_folder(workdir) -> None:
     if ckpt.exists():
         restart = (f"delete {ckpt.name} and {ts.name} in {wd} to restart that run from the beginning")
         try:
-            with np.load(ckpt) as z:
+            if not zipfile.is_zipfile(ckpt):
+                raise ValueError("not an .npz (zip) archive")
+            with np.load(ckpt, allow_pickle=False) as z:
                 missing = [k for k in CHECKPOINT_ARRAYS if k not in z.files]
                 if missing:
                     raise ValueError(f"lacks the arrays {', '.join(missing)}")
