@@ -7,7 +7,7 @@ import re
 import sys
 from enum import Enum
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
@@ -53,10 +53,47 @@ def _plan(spec_path: Path, db: str, workdir: Optional[Path]):
     spec = load_spec(spec_path)
     runs = expand(spec)
     engine = open_database(db)
-    camp, added = register(engine, spec, runs, _workroot(db, workdir))
+    root = _workroot(db, workdir)
+    camp, added = register(engine, spec, runs, root)
+    _keep_spec(root, spec)
     with Session(engine) as s:
         status = dict(s.execute(select(Run.key, Run.status).where(Run.campaign_id == camp.id)).all())
     return spec, runs, engine, added, status
+
+
+def _keep_spec(root: Path, spec) -> None:
+    """The campaign's spec beside its run folders, so a lost database can be rebuilt from them."""
+    from campaign.worker import write_atomic
+    folder = root / spec.name
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "campaign.json"
+    text = spec.model_dump_json(indent=1)
+    if not path.exists() or path.read_text() != text:
+        write_atomic(path, text)
+
+
+def _rebuild(db: str, workdir: Optional[Path]) -> int:
+    """Recreate the database from the campaigns found under the work folder (resume --rebuild)."""
+    from pydantic import ValidationError
+    from campaign.db import open_database, register
+    from campaign.plan import expand
+    from schemas.campaign import CampaignSpec
+    root = _workroot(db, workdir)
+    found = sorted(root.glob("*/campaign.json"))
+    if not found:
+        raise UserError(f"{root}: no campaign.json under the work folder; nothing to rebuild from "
+                        f"(pass --workdir where the run folders are)")
+    specs = []
+    for path in found:
+        try:
+            specs.append(CampaignSpec.model_validate_json(path.read_text()))
+        except (ValidationError, OSError) as exc:
+            raise UserError(f"{path}: unreadable campaign spec ({str(exc).splitlines()[0]})") from None
+    engine = open_database(db)
+    for spec in specs:
+        register(engine, spec, expand(spec), root)
+    engine.dispose()
+    return len(specs)
 
 
 @app.command()
@@ -106,16 +143,45 @@ class _Progress:
             self.bar.stop()
 
 
-def _execute(engine, db, workdir, campaigns, executor, workers, as_json, retry_limit):
+class Cluster:
+    """Options of `run` and `resume` for the Slurm executor (see docs/cluster.md)."""
+    partition = typer.Option(None, "--partition", help="Slurm partition")
+    account = typer.Option(None, "--account", help="Slurm account")
+    time = typer.Option("60", "--time", help="Slurm time limit per run (minutes, H:MM:SS, D-HH:MM:SS); runs longer are requeued from their checkpoint")
+    cpus = typer.Option(1, "--cpus-per-run", min=1, help="CPUs per Slurm run (its numba threads)")
+    mem = typer.Option(None, "--mem-gb", help="memory per Slurm run [GB]")
+    parallelism = typer.Option(None, "--array-parallelism", min=1, help="at most this many runs at once")
+    sbatch = typer.Option(None, "--sbatch-arg", help="extra sbatch flag, long form --name=value (repeatable)")
+    wait = typer.Option(True, "--wait/--no-wait", help="wait for the Slurm jobs, or return once submitted")
+
+
+ThreadsOpt = typer.Option(1, "--threads", min=1, help="numba threads per run (local executor); workers × threads must not exceed the cores")
+
+
+def _options(executor, workers, threads, partition, account, time, cpus, mem, parallelism, sbatch, wait):
+    if executor is Executor.local:
+        cores = os.cpu_count() or 1
+        if workers * threads > cores:
+            raise UserError(f"--workers {workers} × --threads {threads}: expected at most {cores} "
+                            f"(the cores of this machine)")
+        return None, threads
+    return dict(partition=partition, account=account, time=time, cpus_per_run=cpus, mem_gb=mem,
+                array_parallelism=parallelism, sbatch_args=list(sbatch or []), wait=wait), cpus
+
+
+def _execute(engine, db, workdir, campaigns, executor, workers, as_json, retry_limit,
+             options=None, threads=1):
     from campaign.scheduler import execute
     progress = _Progress(not as_json)
     try:
         counts = execute(engine, _workroot(db, workdir) / "aggregates", campaigns,
-                         executor.value, workers, retry_limit, progress)
+                         executor.value, workers, retry_limit, progress, options, threads)
     except KeyboardInterrupt:
         progress.stop()
-        typer.echo("interrupted: running runs keep their checkpoints; `dustcollide resume` finishes them",
-                   err=True)
+        msg = ("interrupted: running runs keep their checkpoints; `dustcollide resume` finishes them"
+               if executor is Executor.local else
+               "interrupted: the Slurm jobs go on; `dustcollide status` or `resume` ingests them")
+        typer.echo(msg, err=True)
         raise typer.Exit(130)
     finally:
         progress.stop()
@@ -126,6 +192,8 @@ def _finish(engine, counts, as_json):
     from campaign.db import status_counts
     data = {"ran": counts, "campaigns": status_counts(engine)}
     text = f"done {counts['done']}, failed {counts['failed']}"
+    if "submitted" in counts:
+        text += f"; Slurm: submitted {counts['submitted']}, waiting {counts['waiting']}"
     _emit(data, as_json, text)
     if counts["failed"]:
         raise typer.Exit(1)
@@ -171,12 +239,18 @@ def _preflight_run(spec_path: Path, db: str, workdir: Optional[Path], retry_limi
 def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optional[str] = DbOpt,
         workers: int = typer.Option(1, "--workers", min=1, help="worker processes"),
         executor: Executor = typer.Option(Executor.local, "--executor"),
-        workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
+        threads: int = ThreadsOpt, workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt,
+        partition: Optional[str] = Cluster.partition, account: Optional[str] = Cluster.account,
+        time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
+        mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
+        sbatch_arg: Optional[List[str]] = Cluster.sbatch, wait: bool = Cluster.wait):
     """Plan if needed, then run every run not yet done (done runs are skipped)."""
     db = _db(db)
+    options, threads = _options(executor, workers, threads, partition, account, time, cpus_per_run,
+                                mem_gb, array_parallelism, sbatch_arg, wait)
     _preflight_run(spec, db, workdir, 3)
     cs, _, engine, _, _ = _plan(spec, db, workdir)
-    counts = _execute(engine, db, workdir, [cs.name], executor, workers, as_json, 3)
+    counts = _execute(engine, db, workdir, [cs.name], executor, workers, as_json, 3, options, threads)
     _finish(engine, counts, as_json)
 
 
@@ -185,12 +259,21 @@ def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers"
            executor: Executor = typer.Option(Executor.local, "--executor"),
            campaign: Optional[str] = typer.Option(None, "--campaign"),
            retry_limit: int = typer.Option(3, "--retry-limit", min=1, help="attempts per failed run"),
-           workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
+           threads: int = ThreadsOpt, workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt,
+           partition: Optional[str] = Cluster.partition, account: Optional[str] = Cluster.account,
+           time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
+           mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
+           sbatch_arg: Optional[List[str]] = Cluster.sbatch, wait: bool = Cluster.wait,
+           rebuild: bool = typer.Option(False, "--rebuild", help="recreate a lost database from the run folders (their campaign.json, checkpoints and outcomes) first")):
     """Finish interrupted, pending and failed runs from their checkpoints."""
+    options, threads = _options(executor, workers, threads, partition, account, time, cpus_per_run,
+                                mem_gb, array_parallelism, sbatch_arg, wait)
     from campaign.db import Campaign, Run, open_database
     from sqlalchemy import select
     from sqlalchemy.orm import Session
     db = _db(db)
+    if rebuild:
+        _rebuild(db, workdir)
     engine = open_database(db, create=False)
     with Session(engine) as s:
         if campaign is not None:
@@ -204,7 +287,7 @@ def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers"
         rows = s.execute(q).all()
     _check_folders(rows, retry_limit)
     counts = _execute(engine, db, workdir, [campaign] if campaign else None, executor, workers,
-                      as_json, retry_limit)
+                      as_json, retry_limit, options, threads)
     _finish(engine, counts, as_json)
 
 
@@ -212,10 +295,18 @@ def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers"
 def status(db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
     """Counts of runs by status per campaign."""
     from campaign.db import STATUSES, open_database, status_counts
+    from campaign.scheduler import slurm_overview
     engine = open_database(_db(db), create=False)
+    live = slurm_overview(engine)  # asks Slurm only when some run is held by a Slurm job
     data = status_counts(engine)
-    lines = [f"{name}: " + ", ".join(f"{c[k]} {k}" for k in STATUSES) for name, c in data.items()]
-    _emit({"campaigns": data}, as_json, "\n".join(lines) or "no campaigns")
+    lines = []
+    for name, c in data.items():
+        line = f"{name}: " + ", ".join(f"{c[k]} {k}" for k in STATUSES)
+        if live.get(name):
+            line += f" (Slurm: {live[name]['queued']} queued, {live[name]['running']} running)"
+        lines.append(line)
+    doc = {"campaigns": data, **({"slurm": live} if live else {})}  # the contract, plus Slurm's view
+    _emit(doc, as_json, "\n".join(lines) or "no campaigns")
 
 
 class Axis(str, Enum):

@@ -182,7 +182,7 @@ def runnable(engine, campaigns=None, retry_limit=RETRY_LIMIT):
 
 
 def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1,
-            retry_limit=RETRY_LIMIT, progress=None, executor_options=None) -> dict:
+            retry_limit=RETRY_LIMIT, progress=None, executor_options=None, threads=1) -> dict:
     """Run everything runnable; returns counts {'done', 'failed', 'interrupted'} (with Slurm also
     'submitted': the jobs submitted, and 'waiting': those left to the cluster when not waiting).
 
@@ -211,7 +211,7 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
     if not pending:
         return counts
     cores = os.cpu_count() or 1
-    threads = max(1, cores // max(1, workers))
+    threads = max(1, min(int(threads), cores))  # numba threads per run
     options = dict(executor_options or {})
     pool = make_executor(executor, workers, threads, **options)
     wait = getattr(pool, "wait", True)

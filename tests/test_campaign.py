@@ -125,3 +125,79 @@ def test_kill_driver_then_resume(smoke_db, tmp_path):
     assert con.execute("SELECT COUNT(*) FROM outcomes").fetchone()[0] == 6
     assert not list(tmp_path.rglob(".outcome.json-*"))
     con.close()
+
+
+def test_lost_database_is_rebuilt_from_the_run_folders(smoke_db, tmp_path):
+    d = tmp_path / "lost"
+    shutil.copytree(smoke_db.parent, d)
+    db = d / "dustcollide.sqlite"
+    for f in d.glob("dustcollide.sqlite*"):
+        f.unlink()
+    out = json.loads(cli("resume", "--rebuild", "--json", db=db).stdout)
+    assert out["ran"]["done"] == 6
+    assert results(db) == results(smoke_db)
+    con = sqlite3.connect(db)
+    # ingested from the outcome files, nothing ran again
+    assert {a for (a,) in con.execute("SELECT attempts FROM runs")} == {0}
+    con.close()
+
+
+def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tmp_path):
+    d = tmp_path / "ctrlc"
+    d.mkdir()
+    shutil.copytree(smoke_db.parent / "dustcollide-runs" / "aggregates", d / "dustcollide-runs" / "aggregates")
+    db = d / "dustcollide.sqlite"
+    proc = subprocess.Popen([*CLI, "run", str(SMOKE), "--workers", "2", "--db", str(db)], cwd=d,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        time.sleep(0.1)
+        try:
+            con = sqlite3.connect(db, timeout=5)
+            running = con.execute("SELECT COUNT(*) FROM runs WHERE status='running'").fetchone()[0]
+            con.close()
+        except sqlite3.OperationalError:
+            continue
+        if running:
+            break
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    con = sqlite3.connect(db)
+    statuses = [s for (s,) in con.execute("SELECT status FROM runs")]
+    con.close()
+    if proc.returncode == 130:   # interrupted mid-campaign (not already finished)
+        assert "resume" in err and "Traceback" not in err
+        assert "running" not in statuses and "interrupted" in statuses
+    cli("resume", db=db)
+    assert results(db) == results(smoke_db)
+
+
+def test_early_stop_ends_a_settled_run_sooner_with_the_same_outcome(smoke_db, tmp_path):
+    d = tmp_path / "early"
+    d.mkdir()
+    shutil.copytree(smoke_db.parent / "dustcollide-runs" / "aggregates", d / "dustcollide-runs" / "aggregates")
+    spec = SMOKE.read_text().replace("velocities: [2.5, 10.0, 15.0]", "velocities: [15.0]")
+    spec = spec.replace("duration: 1.0e-6", "duration: 3.0e-6")
+    (d / "full.yaml").write_text(spec.replace("name: smoke", "name: full"))
+    (d / "early.yaml").write_text(spec.replace("name: smoke", "name: early").replace(
+        "  gap: 10.0e-9", "  gap: 10.0e-9\n  early_stop: {enabled: true, window: 0.5e-6}"))
+    db = d / "dustcollide.sqlite"
+    cli("run", d / "full.yaml", "--workers", "2", db=db)
+    cli("run", d / "early.yaml", "--workers", "2", db=db)
+    con = sqlite3.connect(db)
+    got = {c: con.execute("SELECT geometry, n1, n_fragments, early_stopped, simulated_time FROM results "
+                          "WHERE campaign = ? ORDER BY geometry", (c,)).fetchall() for c in ("full", "early")}
+    con.close()
+    for (g, n1, nf, stopped, t), (g2, n1_full, nf_full, stopped_full, t_full) in zip(got["early"], got["full"]):
+        assert g == g2 and stopped == 1 and stopped_full == 0
+        assert t < t_full == pytest.approx(3.0e-6)
+        # settled is not frozen: a loose dimer may still break later, so allow one grain
+        assert abs(n1 - n1_full) <= 1 and abs(nf - nf_full) <= 1
+    con = sqlite3.connect(db)
+    for key, t_end in con.execute("SELECT key, simulated_time FROM results WHERE campaign = 'early'"):
+        window = con.execute("SELECT DISTINCT t.n1, t.n_fragments FROM timeseries t JOIN runs r "
+                             "ON r.id = t.run_id WHERE r.key = ? AND t.time >= ?",
+                             (key, t_end - 0.5e-6 - 1e-12)).fetchall()
+        assert len(window) == 1                  # unchanged over the whole window
+    con.close()
