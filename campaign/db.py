@@ -293,7 +293,7 @@ def ingest(engine: Engine, run_key: str, outcome) -> None:
             steps=outcome.steps, simulated_time=outcome.simulated_time,
             early_stopped=int(outcome.early_stopped), max_overlap=outcome.max_overlap,
             detail={"tau": outcome.tau, "aggregates": outcome.aggregates,
-                    "largest_fragment_origins": outcome.largest_fragment_origins})
+                    "fragment_origins": outcome.fragment_origins})
         s.add_all(FragmentSize(run_id=run.id, size=k, count=v) for k, v in outcome.size_counts.items())
         edges, counts = outcome.monomer_angles["edges_deg"], outcome.monomer_angles["counts"]
         s.add_all(MonomerAngle(run_id=run.id, bin=b, theta_lo=edges[b], theta_hi=edges[b + 1],

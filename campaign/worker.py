@@ -146,7 +146,7 @@ def run_one(spec_json: str, workdir: str, cache_dir: str, threads: int = 1) -> s
         size_counts={int(k): v for k, v in d["size_counts"].items()},
         monomer_angles={"edges_deg": d["monomer_angle_histogram"]["edges_deg"],
                         "counts": d["monomer_angle_histogram"]["counts"]},
-        largest_fragment_origins=[tuple(c) for c in d["origin_counts"][:10]],
+        fragment_origins=[tuple(c) for c in d["origin_counts"]],
         timeseries=rows, steps=sim.step, simulated_time=sim.time, early_stopped=early,
         max_overlap=sim.max_overlap, wall_s=wall,
         grain_steps_per_s=sim.n * (sim.step - step0) / wall if wall > 0 else 0.0,

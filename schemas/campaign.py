@@ -211,7 +211,7 @@ class RunOutcome(BaseModel):
     tau: dict[str, Optional[float]]
     size_counts: dict[int, int]
     monomer_angles: dict[str, list[float]]
-    largest_fragment_origins: list[tuple[int, int]]
+    fragment_origins: list[tuple[int, int]]  # per fragment (0 = largest): grains from aggregate 1, 2
     timeseries: list[dict[str, float]]
     steps: int
     simulated_time: float

@@ -82,7 +82,7 @@ def test_T8_sliding_loop(silica):
     disp = np.cumsum(vel[:, 1]) * dt
     elastic = disp < 0.9 * xc
     assert np.allclose(fy[:n_out][elastic[:n_out]] / disp[:n_out][elastic[:n_out]],
-                       silica.sliding_stiffness, rtol=1e-3)
+                       silica.sliding_stiffness, rtol=1e-3, atol=0)
     assert fy[:n_out].max() == pytest.approx(fc, rel=1e-3)
     assert fy[n_out - 1] == pytest.approx(fc, rel=1e-3)        # plateau
     assert fy[-1] == pytest.approx(-fc, rel=1e-3)              # reversed plateau
@@ -105,11 +105,11 @@ def test_T9_rolling_loop(silica):
     theta = 2 * omega * dt * np.arange(1, n + 1)
     tz = out[:, 5]
     el = theta < 0.9 * theta_c
-    assert np.allclose(-tz[el], silica.rolling_stiffness * reff * reff * theta[el], rtol=1e-3)
+    assert np.allclose(-tz[el], silica.rolling_stiffness * reff * reff * theta[el], rtol=1e-3, atol=0)
     assert -tz[-1] == pytest.approx(2.865e-16, rel=1e-3)
     assert theta_c == pytest.approx(2.105e-3, rel=1e-3)
     assert np.abs(s[:3]).max() == 0.0                          # no sliding spring load
-    assert np.allclose(out[:, 8], -out[:, 5])                  # torque on j opposite
+    assert np.allclose(out[:, 8], -out[:, 5], rtol=1e-12, atol=0)                  # torque on j opposite
 
 
 def test_T10_twisting_loop(silica):
@@ -121,7 +121,7 @@ def test_T10_twisting_loop(silica):
     phi = omega * dt * np.arange(1, n + 1)
     tx = out[:, 3]
     el = phi < 0.9 * phi_c
-    assert np.allclose(-tx[el] / phi[el], 7.5305e-14, rtol=1e-3)
+    assert np.allclose(-tx[el] / phi[el], 7.5305e-14, rtol=1e-3, atol=0)
     assert -tx[-1] == pytest.approx(1.4982e-15, rel=1e-3)
     assert phi_c == pytest.approx(0.019894, rel=1e-4)
 

@@ -101,7 +101,7 @@ def test_slurm_same_outcomes_as_local(tmp_path):
     rows = outcomes(slurm)[0]
     assert len(rows) == 2 and all(r[2] == "done" for r in rows)
     # one array task per run, each run's job files linked from its own folder
-    for wd in (tmp_path / "slurm" / "dustcollide-runs" / "slurm-tiny").iterdir():
+    for wd in (p for p in (tmp_path / "slurm" / "dustcollide-runs" / "slurm-tiny").iterdir() if p.is_dir()):
         attempts = [json.loads(x) for x in (wd / "slurm" / "attempts.jsonl").read_text().splitlines()]
         assert len(attempts) == 1 and attempts[0]["resumed_from_step"] == 0
         assert (wd / "slurm" / attempts[0]["job"]).is_dir()
