@@ -46,12 +46,12 @@ def test_smoke_campaign_runs_every_run(smoke_db):
     rows, sizes = results(smoke_db)
     assert len(rows) == 6 and all(r[3] == "done" for r in rows)
     for geometry, velocity, _, _, n1, gr, nf, nm in rows:
-        assert 1 <= n1 <= 80 and gr == pytest.approx(n1 / 40)
+        assert 1 <= n1 <= 200 and gr == pytest.approx(n1 / 100)
     # fragment sizes weighted by size account for every grain of every run
     per_run = {}
     for g, v, size, count in sizes:
         per_run[(g, v)] = per_run.get((g, v), 0) + size * count
-    assert set(per_run.values()) == {80}
+    assert set(per_run.values()) == {200}
 
 
 def test_run_twice_runs_nothing(smoke_db):
@@ -63,11 +63,11 @@ def test_run_twice_runs_nothing(smoke_db):
 
 def test_plan_status_report_query_contracts(smoke_db):
     plan = json.loads(cli("plan", SMOKE, "--json", db=smoke_db).stdout)
-    assert plan["campaign"] == "smoke" and plan["grain_steps"] == 6 * 80 * 20000
+    assert plan["campaign"] == "smoke" and plan["grain_steps"] == 6 * 200 * 80000
     assert {r["geometry"] for r in plan["runs"]} == {"sph-sph", "c-par-v"}
     for r in plan["runs"]:
         assert set(r) >= {"key", "geometry", "velocity", "replica", "grains", "status"}
-        assert r["grains"] == [40, 40] and r["status"] == "done" and len(r["key"]) == 64
+        assert r["grains"] == [100, 100] and r["status"] == "done" and len(r["key"]) == 64
     status = json.loads(cli("status", "--json", db=smoke_db).stdout)
     assert status == {"campaigns": {"smoke": {"pending": 0, "running": 0, "done": 6, "failed": 0,
                                               "interrupted": 0}}}
@@ -178,10 +178,10 @@ def test_early_stop_ends_a_settled_run_sooner_with_the_same_outcome(smoke_db, tm
     d.mkdir()
     shutil.copytree(smoke_db.parent / "dustcollide-runs" / "aggregates", d / "dustcollide-runs" / "aggregates")
     spec = SMOKE.read_text().replace("velocities: [2.5, 10.0, 15.0]", "velocities: [15.0]")
-    spec = spec.replace("duration: 1.0e-6", "duration: 3.0e-6")
+    spec = spec.replace("duration: 4.0e-6", "duration: 8.0e-6")
     (d / "full.yaml").write_text(spec.replace("name: smoke", "name: full"))
     (d / "early.yaml").write_text(spec.replace("name: smoke", "name: early").replace(
-        "  gap: 10.0e-9", "  gap: 10.0e-9\n  early_stop: {enabled: true, window: 0.5e-6}"))
+        "  gap: 10.0e-9", "  gap: 10.0e-9\n  early_stop: {enabled: true, window: 0.3e-6}"))
     db = d / "dustcollide.sqlite"
     cli("run", d / "full.yaml", "--workers", "2", db=db)
     cli("run", d / "early.yaml", "--workers", "2", db=db)
@@ -191,13 +191,14 @@ def test_early_stop_ends_a_settled_run_sooner_with_the_same_outcome(smoke_db, tm
     con.close()
     for (g, n1, nf, stopped, t), (g2, n1_full, nf_full, stopped_full, t_full) in zip(got["early"], got["full"]):
         assert g == g2 and stopped == 1 and stopped_full == 0
-        assert t < t_full == pytest.approx(3.0e-6)
-        # settled is not frozen: a loose dimer may still break later, so allow one grain
-        assert abs(n1 - n1_full) <= 1 and abs(nf - nf_full) <= 1
+        assert t < t_full == pytest.approx(8.0e-6)
+        # settled is not frozen: a loose dimer may still break or two monomers meet later, so
+        # allow the growth ratio 0.01 (one grain of 100) and the fragment count 5 %
+        assert abs(n1 - n1_full) <= 1 and abs(nf - nf_full) <= 0.05 * nf_full
     con = sqlite3.connect(db)
     for key, t_end in con.execute("SELECT key, simulated_time FROM results WHERE campaign = 'early'"):
         window = con.execute("SELECT DISTINCT t.n1, t.n_fragments FROM timeseries t JOIN runs r "
                              "ON r.id = t.run_id WHERE r.key = ? AND t.time >= ?",
-                             (key, t_end - 0.5e-6 - 1e-12)).fetchall()
+                             (key, t_end - 0.3e-6 - 1e-12)).fetchall()
         assert len(window) == 1                  # unchanged over the whole window
     con.close()

@@ -53,7 +53,7 @@ def test_extxyz_reads_back_with_ase(smoke_db, tmp_path):
     engine = open_database(str(smoke_db), create=False)
     out = export_run(engine, key[:10], "extxyz", tmp_path / "snap.extxyz")
     atoms = ase_io.read(out, format="extxyz")
-    assert len(atoms) == len(snap["x"]) == 80
+    assert len(atoms) == len(snap["x"]) == 200
     assert atoms.info["units"] == "angstrom" and atoms.info["run_key"] == key
     np.testing.assert_allclose(atoms.positions * 1e-10, snap["x"], rtol=0, atol=1e-15)
     np.testing.assert_allclose(atoms.arrays["vel_m_s"], snap["v"], rtol=1e-9, atol=1e-12)
@@ -68,8 +68,8 @@ def test_lammps_dump_reads_back(smoke_db, tmp_path):
     out = export_run(engine, key, "lammps-dump", tmp_path)  # a folder: default name inside it
     assert out == tmp_path / f"{key[:12]}.lammpstrj"
     d = read_lammps_dump(out)
-    assert d["step"] == 20000
-    np.testing.assert_array_equal(d["id"], np.arange(1, 81))
+    assert d["step"] == 80000
+    np.testing.assert_array_equal(d["id"], np.arange(1, len(snap["x"]) + 1))
     x = np.column_stack([d["x"], d["y"], d["z"]])
     np.testing.assert_allclose(x, snap["x"], rtol=1e-9, atol=0)
     np.testing.assert_allclose(np.column_stack([d["vx"], d["vy"], d["vz"]]), snap["v"], rtol=1e-9,
