@@ -7,8 +7,6 @@ moment leaves either the old or the new file, never half of one. Workers never o
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -18,6 +16,7 @@ import numpy as np
 from campaign.provenance import provenance
 from kernel.aggregate import cached_aggregate
 from kernel.collision import place_collision
+from kernel.files import atomic_file
 from kernel.fragments import fragment_labels
 from kernel.integrate import NumericalFailure, Simulation
 from kernel.observables import CollisionObservables
@@ -32,17 +31,8 @@ class RunFailed(RuntimeError):
 
 
 def write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "w") as fh:
+        fh.write(text)
 
 
 def read_outcome(path: Path) -> RunOutcome:
@@ -152,10 +142,8 @@ def run_one(spec_json: str, workdir: str, cache_dir: str, threads: int = 1) -> s
         grain_steps_per_s=sim.n * (sim.step - step0) / wall if wall > 0 else 0.0,
         aggregates=reports, provenance={**provenance(), "seeds": list(spec.seeds),
                                         "threads": threads})
-    fd, tmp = tempfile.mkstemp(dir=wd, prefix=".final-", suffix=".npz")
-    with os.fdopen(fd, "wb") as fh:
+    with atomic_file(wd / "final.npz") as fh:
         np.savez_compressed(fh, x=sim.x, v=sim.v, origin=origin, labels=obs.labels)
-    os.replace(tmp, wd / "final.npz")
     write_atomic(outcome_path, outcome.model_dump_json())
     return str(outcome_path)
 

@@ -8,12 +8,12 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from numba import njit
 from kernel import KERNEL_VERSION
+from kernel.files import atomic_file
 from kernel.fragments import contact_pairs, fragment_labels
 
 BUILDER_VERSION = "1"  # bump when the construction algorithm changes (invalidates cached aggregates)
@@ -373,15 +373,6 @@ def cached_aggregate(folder, shape_semi_axes, n, material, seed, protocol=None, 
         x, rep = relax_aggregate(material, x, protocol, shape_semi_axes, threads=threads)
         report = rep.as_dict()
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".aggregate-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, x=x, report=json.dumps(report))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path) as fh:
+        np.savez(fh, x=x, report=json.dumps(report))
     return x, report

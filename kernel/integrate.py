@@ -11,7 +11,6 @@ count: phase 1 (parallel over grains) evaluates every touching pair into its own
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numba
 import numpy as np
@@ -19,6 +18,7 @@ from numba import njit, prange
 
 from kernel.contact import (DELTA_MAX, DRAG, DT, FADH, INERTIA, KN, KR, KS, KT, MASS, R, REFF,
                             contact_forces, pack_parameters)
+from kernel.files import atomic_file
 from kernel.neighbors import build_neighbors, transfer_springs
 
 N_SPRING = 7  # ξ_s[3], ξ_r[3], φ
@@ -312,21 +312,10 @@ class Simulation:
     def save_checkpoint(self, path) -> None:
         i, j = self.contact_pairs()
         sel = self.touch.astype(bool)
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".ckpt-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, x=self.x, v=self.v, w=self.w, f=self.f, t=self.t,
-                         step=np.int64(self.step), max_overlap=self.max_overlap,
-                         contact_i=i, contact_j=j, springs=self.springs[sel])
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_file(path) as fh:
+            np.savez(fh, x=self.x, v=self.v, w=self.w, f=self.f, t=self.t,
+                     step=np.int64(self.step), max_overlap=self.max_overlap,
+                     contact_i=i, contact_j=j, springs=self.springs[sel])
 
     def load_checkpoint(self, path) -> None:
         with np.load(os.fspath(path)) as z:

@@ -210,7 +210,7 @@ def test_checkpoint_resume_is_bit_identical(silica, tmp_path):
     assert resumed.step == 2500
     resumed.run(3500)
     assert_same_state(whole, resumed)
-    assert not list(tmp_path.glob(".ckpt-*"))       # no temporary left behind
+    assert [p.name for p in tmp_path.iterdir()] == ["state.npz"]   # no temporary left behind
 
 
 def test_same_inputs_same_result_any_thread_count(silica):
