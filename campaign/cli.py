@@ -116,6 +116,15 @@ def plan(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Opti
     _emit(data, as_json, "\n".join(lines))
 
 
+def _spinner(enabled: bool, text: str):
+    """A rich status line on stderr for long steps (a no-op with --json)."""
+    import contextlib
+    if not enabled:
+        return contextlib.nullcontext()
+    from rich.console import Console
+    return Console(stderr=True).status(text)
+
+
 class _Progress:
     """A rich progress bar over grain-steps, on stderr."""
 
@@ -320,14 +329,23 @@ def report(db: Optional[str] = DbOpt, campaign: Optional[str] = typer.Option(Non
            out: Optional[Path] = typer.Option(None, "--out", help="folder for report.md, report.json and figures"),
            velocity: Optional[float] = typer.Option(None, "--velocity", help="velocity [m/s] of the fragment, angle and mass figures [default: highest finished]"),
            axis: Axis = typer.Option(Axis.z, "--axis", help="snapshot projection axis"),
+           render: Optional[str] = typer.Option(None, "--render", help="povray: also render each final snapshot with POV-Ray into DIR/povray"),
            as_json: bool = JsonOpt):
     """Growth-ratio table, v_fu and v_gr per geometry, fragment statistics, figures."""
     from campaign.db import open_database
     from campaign.report import build_report, markdown, write_report
     engine = open_database(_db(db), create=False)
     rep = build_report(engine, campaign)
+    if render not in (None, "povray"):
+        raise UserError(f"--render {render!r}: expected 'povray'")
+    if render and out is None:
+        raise UserError("--render povray: expected --out DIR for the rendered panels")
     if out is not None:
         write_report(rep, out, engine=engine, velocity=velocity, axis=axis.value)
+        if render:
+            from campaign.figures import render_povray
+            with _spinner(not as_json, "rendering snapshots with POV-Ray"):
+                render_povray(engine, campaign, out, axis.value)
     _emit(rep, as_json, markdown(rep))
 
 

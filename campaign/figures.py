@@ -369,3 +369,65 @@ def write_figures(engine, campaign: str | None, out_dir, velocity: float | None 
         _plot_snapshots(runs, axis, out / "snapshots.png"),
         _plot_n1_time(engine, runs, colours, out / "n1_time.png"),
     ]
+
+
+# POV-Ray colours of the two aggregates of origin (tab:blue, tab:orange)
+_POV_RGB = ("<0.12, 0.47, 0.71>", "<1.0, 0.50, 0.05>")
+
+
+def _pov_scene(x, origin, axis: str, radius_scale: float) -> str:
+    """A scene like the paper's Fig. 2 panels: camera along `axis`, light from the top."""
+    c = x.mean(axis=0)
+    p = (x - c) * 1e6  # µm
+    span = float(np.abs(p).max()) * 1.1 + 1.0
+    view = {"x": "<1, 0, 0>", "y": "<0, 1, 0>", "z": "<0, 0, 1>"}[axis]
+    up = "<0, 0, 1>" if axis != "z" else "<0, 1, 0>"
+    lines = ["#version 3.7;", "global_settings { assumed_gamma 1.0 }", "background { color rgb 1 }",
+             f"camera {{ orthographic location {view} * {4 * span:.4g} look_at <0, 0, 0> "
+             f"up {up} * {2 * span:.4g} right -x * {2 * span:.4g} sky {up} }}"
+             if axis != "x" else
+             f"camera {{ orthographic location {view} * {4 * span:.4g} look_at <0, 0, 0> "
+             f"up {up} * {2 * span:.4g} right y * {2 * span:.4g} sky {up} }}",
+             f"light_source {{ {up} * {10 * span:.4g} color rgb 1 }}",
+             f"light_source {{ {view} * {10 * span:.4g} color rgb 0.5 }}"]
+    for o, rgb in enumerate(_POV_RGB):
+        pts = p[origin == o]
+        if len(pts):
+            lines.append("union {")
+            lines += [f"sphere {{ <{a:.5g}, {b:.5g}, {d:.5g}>, {radius_scale:.4g} }}" for a, b, d in pts]
+            lines.append(f"pigment {{ color rgb {rgb} }} finish {{ ambient 0.2 diffuse 0.8 }} }}")
+    return "\n".join(lines) + "\n"
+
+
+def render_povray(engine, campaign: str | None, out_dir, axis: str = "z", size: int = 400) -> list[Path]:
+    """Render each finished run's final snapshot with POV-Ray (as the paper's Fig. 2 was)."""
+    import shutil
+    import subprocess
+    povray = shutil.which("povray")
+    if povray is None:
+        raise UserError("--render povray: POV-Ray is not installed (Debian/Ubuntu: "
+                        "`apt-get install povray`; then run the report again)")
+    if axis not in AXES:
+        raise UserError(f"--axis {axis!r}: expected x, y or z")
+    campaign = _campaign(engine, campaign)
+    out = Path(out_dir) / "povray"
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for r in _runs(engine, campaign):
+        snap = _load_final(r.workdir) if r.status == "done" else None
+        if snap is None:
+            continue
+        x, origin, _ = snap
+        # grains drawn larger than life when the cloud is wide, so that monomers stay visible
+        spread = float(np.abs(x - x.mean(axis=0)).max()) * 1e6
+        radius = max(0.76, spread / 150.0)
+        name = f"{r.geometry}-v{r.velocity:g}-r{r.replica}"
+        pov, png = out / f"{name}.pov", out / f"{name}.png"
+        pov.write_text(_pov_scene(x, origin, axis, radius))
+        res = subprocess.run([povray, f"+I{pov}", f"+O{png}", f"+W{size}", f"+H{size}", "-D",
+                              "+A0.3", "-V", "+FN"], capture_output=True, text=True)
+        if res.returncode != 0 or not png.exists():
+            tail = (res.stderr or res.stdout).strip().splitlines()[-1:] or ["no output"]
+            raise UserError(f"--render povray: POV-Ray failed on {pov}: {tail[0]}")
+        written.append(png)
+    return written

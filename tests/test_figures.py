@@ -111,3 +111,27 @@ def test_unfinished_runs_are_skipped_not_fatal(smoke_db, tmp_path):
     paths = write_figures(engine, None, tmp_path / "figs")
     assert {p.name for p in paths} == NAMES
     assert all(np.prod(png_size(p)) > 0 for p in paths)
+
+
+def report_cli(db, *args, env=None):
+    return subprocess.run([sys.executable, "-m", "campaign.cli", "report", "--db", str(db), *map(str, args)],
+                          cwd=ROOT, capture_output=True, text=True, env=env)
+
+
+def test_render_povray_without_povray_says_how_to_install(smoke_db, tmp_path):
+    import os
+    env = dict(os.environ, PATH=str(Path(sys.executable).parent))  # no povray on this PATH
+    res = report_cli(smoke_db, "--out", tmp_path, "--render", "povray", env=env)
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0 and "apt-get install povray" in res.stderr
+
+
+@pytest.mark.skipif(shutil.which("povray") is None, reason="POV-Ray not installed (apt-get install povray)")
+def test_render_povray_renders_every_finished_run(smoke_db, tmp_path):
+    res = report_cli(smoke_db, "--out", tmp_path, "--render", "povray", "--axis", "y")
+    assert res.returncode == 0, res.stderr
+    pngs = sorted((tmp_path / "povray").glob("*.png"))
+    assert len(pngs) == 6
+    for p in pngs:
+        w, h = png_size(p)
+        assert (w, h) == (400, 400) and p.stat().st_size > 5000
