@@ -65,11 +65,15 @@ def _keep_spec(root: Path, spec) -> None:
     """The campaign's spec beside its run folders, so a lost database can be rebuilt from them."""
     from campaign.worker import write_atomic
     folder = root / spec.name
-    folder.mkdir(parents=True, exist_ok=True)
     path = folder / "campaign.json"
     text = spec.model_dump_json(indent=1)
-    if not path.exists() or path.read_text() != text:
-        write_atomic(path, text)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if not path.exists() or path.read_text() != text:
+            write_atomic(path, text)
+    except OSError as exc:
+        raise UserError(f"{folder}: cannot write the run folders ({exc.strerror or exc}); "
+                        f"expected a writable --workdir") from None
 
 
 def _rebuild(db: str, workdir: Optional[Path]) -> int:

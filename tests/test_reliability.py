@@ -148,3 +148,55 @@ def test_two_drivers_never_run_a_run_twice(reference, tmp_path):
     con = sqlite3.connect(db)
     assert {a for (a,) in con.execute("SELECT attempts FROM runs")} == {1}  # each run ran once
     con.close()
+
+
+def mount_tmpfs(path, size, read_only=False):
+    opts = f"size={size}" + (",ro" if read_only else "")
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(path)], capture_output=True)
+    if res.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
+
+
+def test_disk_full_fails_the_run_with_its_reason_and_loses_nothing(reference, tmp_path):
+    ref_dir, expected = reference
+    d = fresh(tmp_path, "full", ref_dir)
+    db = d / "dustcollide.sqlite"
+    cli("run", d / "mini.yaml", "--workers", "2", db=db)
+    stored = outcomes(db)
+    small = tmp_path / "small"
+    small.mkdir()
+    mount_tmpfs(small, "40k")
+    try:
+        shutil.copytree(d / "dustcollide-runs" / "aggregates", small / "aggregates")
+        (d / "other.yaml").write_text(MINI.replace("name: mini", "name: other"))
+        res = cli("run", d / "other.yaml", "--workers", "2", "--workdir", small, db=db, check=False)
+        assert res.returncode in (1, 2), res.stderr
+        con = sqlite3.connect(db)
+        errors = [e for (e,) in con.execute(
+            "SELECT error FROM results WHERE campaign = 'other' AND status = 'failed'")]
+        con.close()
+        if res.returncode == 1:
+            assert errors and all("No space left on device" in e for e in errors)
+        else:  # the spec itself did not fit: refused before any run
+            assert "cannot write the run folders" in res.stderr and "\n" not in res.stderr.strip()
+        got = outcomes(db)   # integrity_check inside
+        mini = [r for r in got[0] if r in stored[0]]
+        assert mini == stored[0]   # the finished campaign is untouched
+    finally:
+        subprocess.run(["umount", str(small)])
+
+
+def test_read_only_run_folder_is_a_clear_error(reference, tmp_path):
+    ref_dir, _ = reference
+    d = fresh(tmp_path, "ro", ref_dir)
+    ro = tmp_path / "ro-mount"
+    ro.mkdir()
+    mount_tmpfs(ro, "1m", read_only=True)
+    try:
+        db = d / "dustcollide.sqlite"
+        res = cli("run", d / "mini.yaml", "--workdir", ro, db=db, check=False)
+        assert res.returncode == 2
+        assert "Read-only file system" in res.stderr and "Traceback" not in res.stderr
+        assert res.stderr.strip().count("\n") == 0
+    finally:
+        subprocess.run(["umount", str(ro)])
