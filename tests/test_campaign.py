@@ -34,14 +34,6 @@ def results(db):
     return rows, sizes
 
 
-@pytest.fixture(scope="module")
-def smoke_db(tmp_path_factory):
-    """One uninterrupted smoke campaign, shared by the contract tests."""
-    db = tmp_path_factory.mktemp("smoke") / "dustcollide.sqlite"
-    cli("run", SMOKE, "--workers", "2", db=db)
-    return db
-
-
 def test_smoke_campaign_runs_every_run(smoke_db):
     rows, sizes = results(smoke_db)
     assert len(rows) == 6 and all(r[3] == "done" for r in rows)

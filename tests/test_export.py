@@ -1,8 +1,6 @@
 """Exported snapshots read back (ASE for extxyz, a small reader for the LAMMPS dump) to final.npz."""
 import shutil
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,16 +11,6 @@ from campaign.errors import UserError
 from campaign.export import export_run
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture(scope="module")
-def smoke_db(tmp_path_factory):
-    db = tmp_path_factory.mktemp("export") / "dustcollide.sqlite"
-    res = subprocess.run([sys.executable, "-m", "campaign.cli", "run", "campaigns/smoke.yaml",
-                          "--db", str(db), "--workers", "1", "--json"], cwd=ROOT,
-                         capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    return db
 
 
 def a_run(db, velocity=15.0, geometry="c-par-v"):

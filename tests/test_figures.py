@@ -20,16 +20,6 @@ NAMES = {"growth_ratio.png", "fragment_sizes.png", "monomer_angles.png", "masses
          "snapshots.png", "n1_time.png"}
 
 
-@pytest.fixture(scope="module")
-def smoke_db(tmp_path_factory):
-    db = tmp_path_factory.mktemp("figures") / "dustcollide.sqlite"
-    res = subprocess.run([sys.executable, "-m", "campaign.cli", "run", "campaigns/smoke.yaml",
-                          "--db", str(db), "--workers", "1", "--json"], cwd=ROOT,
-                         capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    return db
-
-
 def png_size(path: Path) -> tuple[int, int]:
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
