@@ -14,7 +14,7 @@ from kernel import KERNEL_VERSION
 from schemas.campaign import CampaignSpec, RunSpec, sha256
 
 # assumed kernel throughput for cost estimates (grain-steps per core-second; see docs/performance.md)
-ASSUMED_GRAIN_STEPS_PER_S = 1.0e7
+ASSUMED_GRAIN_STEPS_PER_S = 5.5e6  # measured by `dustcollide bench` on one core here
 
 
 def _line_of(node, loc) -> int | None:
