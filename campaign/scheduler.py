@@ -232,12 +232,17 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
                 _set_owner(engine, r.id, pool.owner(h))
                 futures[h] = r
             counts["submitted"] = len(handles)
-        else:
-            for r in pending:
-                if not _claim(engine, r.id, r.status):
-                    continue  # another driver took it
-                fut = pool.submit(r.spec_json, r.workdir, str(cache_dir), threads)
-                futures[fut] = r
+        queue = [] if hasattr(pool, "submit_batch") else list(pending)
+
+        def top_up():
+            """Local workers: claim a run only when a worker is free, so `running` means running
+            and a second driver on the same database shares the rest."""
+            while queue and len(futures) < max(1, workers):
+                r = queue.pop(0)
+                if _claim(engine, r.id, r.status):  # else another driver took it
+                    futures[pool.submit(r.spec_json, r.workdir, str(cache_dir), threads)] = r
+
+        top_up()
         if not wait:
             counts["waiting"] = len(futures)
             futures = {}
@@ -266,6 +271,7 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
                 finally:
                     if progress:
                         progress.advance(r.grain_steps)
+            top_up()
     except KeyboardInterrupt:
         pool.stop()
         if getattr(pool, "detached", False):
