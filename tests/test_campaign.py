@@ -24,6 +24,22 @@ def cli(*args, db, check=True, **kw):
     return res
 
 
+def wait_for_runs(db, status, deadline, interval):
+    """Poll until some run has `status` (or the deadline passes)."""
+    while time.time() < deadline:
+        time.sleep(interval)
+        if not db.exists():
+            continue
+        try:
+            con = sqlite3.connect(db, timeout=5)
+            n = con.execute("SELECT COUNT(*) FROM runs WHERE status = ?", (status,)).fetchone()[0]
+            con.close()
+        except sqlite3.OperationalError:
+            continue
+        if n:
+            return
+
+
 def results(db):
     con = sqlite3.connect(db)
     rows = con.execute("SELECT geometry, velocity, replica, status, n1, growth_ratio, n_fragments, "
@@ -92,18 +108,7 @@ def test_kill_driver_then_resume(smoke_db, tmp_path):
     proc = subprocess.Popen([*CLI, "run", str(SMOKE), "--workers", "2", "--db", str(db)],
                             cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
-    # kill once at least one run is done and others are still to do
-    while time.time() < deadline:
-        time.sleep(0.2)
-        if db.exists():
-            try:
-                con = sqlite3.connect(db, timeout=5)
-                done = con.execute("SELECT COUNT(*) FROM runs WHERE status='done'").fetchone()[0]
-                con.close()
-            except sqlite3.OperationalError:
-                continue
-            if done >= 1:
-                break
+    wait_for_runs(db, "done", deadline, 0.2)  # kill once a run is done and others are still to do
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     con = sqlite3.connect(db)
@@ -141,17 +146,7 @@ def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tm
     db = d / "dustcollide.sqlite"
     proc = subprocess.Popen([*CLI, "run", str(SMOKE), "--workers", "2", "--db", str(db)], cwd=d,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline:
-        time.sleep(0.1)
-        try:
-            con = sqlite3.connect(db, timeout=5)
-            running = con.execute("SELECT COUNT(*) FROM runs WHERE status='running'").fetchone()[0]
-            con.close()
-        except sqlite3.OperationalError:
-            continue
-        if running:
-            break
+    wait_for_runs(db, "running", time.time() + 60, 0.1)
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

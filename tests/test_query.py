@@ -17,7 +17,6 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-SMOKE = ROOT / "campaigns" / "smoke.yaml"
 CLI = [sys.executable, "-m", "campaign.cli"]
 
 
@@ -38,12 +37,8 @@ def assert_unchanged(db: Path, before):
 
 
 @pytest.fixture(scope="module")
-def db(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("query")
-    db = folder / "dustcollide.sqlite"
-    res = cli("run", SMOKE, "--db", db, "--workers", "2", "--json", cwd=folder)
-    assert res.returncode == 0, res.stderr
-    return db
+def db(smoke_db):
+    return smoke_db  # the session's smoke campaign: these tests only read it
 
 
 def query(db, sql, *flags):
