@@ -150,9 +150,10 @@ def derived_seed(base: int, replica: int, slot: int) -> int:
 def expand(spec: CampaignSpec) -> list[RunSpec]:
     material = spec.material.material()
     runs = []
-    for geometry in spec.geometries:
-        for velocity in spec.velocities:
-            for replica in range(spec.replicas):
+    # Replica outermost: a campaign cut short still covers every (geometry, velocity) point.
+    for replica in range(spec.replicas):
+        for geometry in spec.geometries:
+            for velocity in spec.velocities:
                 aggs = geometry.aggregates
                 runs.append(RunSpec(
                     campaign=spec.name, geometry=geometry, velocity=velocity, replica=replica,
