@@ -471,11 +471,34 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
           threads: int = typer.Option(1, "--threads", min=1),
           repeats: int = typer.Option(3, "--repeats", min=1),
           peer: Optional[str] = typer.Option(None, "--peer", help="lammps: the same system in LAMMPS"),
+          through_collision: bool = typer.Option(
+              False, "--through-collision",
+              help="time a whole collision segment by segment (--velocity, --duration, --segments)"),
+          velocity: float = typer.Option(15.0, "--velocity",
+                                         help="relative velocity for --through-collision [m/s]"),
+          duration: float = typer.Option(100e-6, "--duration",
+                                         help="simulated time for --through-collision [s]"),
+          segments: int = typer.Option(10, "--segments", min=1),
           as_json: bool = JsonOpt):
-    """Kernel throughput in grain-steps per second (sph-sph at 10 m/s), optionally against LAMMPS."""
-    from kernel.bench import bench as run_bench
+    """Kernel throughput in grain-steps per second (sph-sph at 10 m/s), optionally against LAMMPS;
+    or, with --through-collision, over a whole collision until the fragments have spread."""
+    from kernel.bench import bench as run_bench, bench_through_collision
     if peer not in (None, "lammps"):
         raise UserError(f"--peer {peer!r}: expected 'lammps'")
+    if through_collision:
+        if peer:
+            raise UserError("--peer: not available with --through-collision")
+        if not (velocity > 0 and duration > 0):
+            raise UserError(f"--velocity {velocity:g}, --duration {duration:g}: expected positive values")
+        res = bench_through_collision(n_grains=grains, velocity=velocity, duration=duration,
+                                      segments=segments, threads=threads)
+        lines = [f"{res['grains']} grains at {velocity:g} m/s for {res['duration_s'] * 1e6:.1f} us, "
+                 f"{res['threads']} thread(s): flatness (min/max rate) {res['flatness']:.2f}"]
+        lines += [f"  t = {r['time_s'] * 1e6:7.1f} us  {r['grain_steps_per_s']:.3g} grain-steps/s  "
+                  f"{r['contacts']:6d} contacts  spread {r['spread_m'] * 1e3:.3f} mm"
+                  for r in res["segments"]]
+        _emit(res, as_json, "\n".join(lines))
+        return
     try:
         res = run_bench(n_grains=grains, steps=steps, threads=threads, peer=peer, repeats=repeats)
     except RuntimeError as exc:

@@ -55,20 +55,21 @@ def _rss_bytes(trim: bool = True) -> int:
     raise RuntimeError("VmRSS not found in /proc/self/status")
 
 
-def collision_state(n_grains: int, seed: int = 1, material: Material | None = None):
-    """(x, v) of the benchmark collision, 2N grains; cached in memory per (N, seed)."""
+def collision_state(n_grains: int, seed: int = 1, material: Material | None = None,
+                    velocity: float = VELOCITY):
+    """(x, v) of the benchmark collision, 2N grains; cached in memory per (N, seed, velocity)."""
     from kernel.aggregate import build_aggregate
     from kernel.collision import place_collision
     from schemas.geometry import Shape
 
     m = material or Material()
-    key = (int(n_grains), int(seed), m.model_dump_json())
+    key = (int(n_grains), int(seed), m.model_dump_json(), float(velocity))
     if key not in _AGGREGATES:
         semi = Shape(kind="sphere").semi_axes(n_grains, FILLING_FACTOR, m.radius)
         spacing = 2 * m.radius - m.equilibrium_overlap
         x1 = build_aggregate(semi, n_grains, m.radius, spacing, seed)
         x2 = build_aggregate(semi, n_grains, m.radius, spacing, seed + 1)
-        x, v, _ = place_collision(x1, x2, (0, 0, 1), (0, 0, 1), VELOCITY, m.radius, GAP, 0.0)
+        x, v, _ = place_collision(x1, x2, (0, 0, 1), (0, 0, 1), velocity, m.radius, GAP, 0.0)
         _AGGREGATES[key] = (x, v)
     x, v = _AGGREGATES[key]
     return x.copy(), v.copy()
@@ -166,6 +167,20 @@ def _lammps_run(x, v, m: Material, steps: int, repeats: int):
         lmp.close()
 
 
+def _warm_up(m: Material, threads: int) -> float:
+    """Seconds to compile (or load from numba's cache) everything a run calls, a neighbour-list
+    rebuild with its history transfer included, on a tiny system of the same array types."""
+    from kernel.integrate import Simulation
+
+    t0 = time.perf_counter()
+    tiny = Simulation(m, np.array([[0.0, 0.0, 0.0], [2 * m.radius - m.equilibrium_overlap, 0, 0]]),
+                      np.zeros((2, 3)), dt=DT, skin=SKIN, threads=threads)
+    tiny.run(1)
+    tiny._rebuild((tiny.start, tiny.index, tiny.springs))
+    tiny.run(1)
+    return time.perf_counter() - t0
+
+
 def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -> dict:
     """Grain-steps per second of the benchmark collision (see the module docstring)."""
     from kernel.integrate import Simulation
@@ -180,13 +195,7 @@ def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -
     x, v = collision_state(n_grains, seed, m)
     n = len(x)
 
-    # compilation / cache load, on a tiny system of the same array types
-    t0 = time.perf_counter()
-    tiny = Simulation(m, np.array([[0.0, 0.0, 0.0], [2 * m.radius - m.equilibrium_overlap, 0, 0]]),
-                      np.zeros((2, 3)), dt=DT, skin=SKIN, threads=threads)
-    tiny.run(1)
-    compile_s = time.perf_counter() - t0
-    del tiny
+    compile_s = _warm_up(m, threads)
 
     rss0 = _rss_bytes()
     t0 = time.perf_counter()
@@ -225,3 +234,43 @@ def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -
                     "peer_kinetic_energy": pke,
                     "peer_rss_bytes_per_grain_during_run": prss / n})
     return out
+
+
+def bench_through_collision(n_grains=300, velocity=15.0, duration=100e-6, segments=10, threads=1,
+                            seed=1) -> dict:
+    """Throughput over a whole collision, segment by segment, from first contact until the
+    fragments have spread (the neighbour search must stay O(N) however far grains fly).
+
+    The benchmark collision at `velocity`, run for `duration` simulated seconds in `segments`
+    equal parts, each timed; per segment: grain-steps/s, touching contacts, and the spread
+    (the largest distance of a grain from the centre of mass). flatness = min/max rate.
+    """
+    from kernel.integrate import Simulation
+
+    n_grains, segments = int(n_grains), int(segments)
+    if n_grains < 1 or segments < 1 or not duration > 0 or not velocity > 0:
+        raise ValueError(f"bench: n_grains={n_grains}, segments={segments}, duration={duration}, "
+                         f"velocity={velocity}: expected positive values")
+    m = Material()
+    x, v = collision_state(n_grains, seed, m, velocity)
+    n = len(x)
+    compile_s = _warm_up(m, threads)
+    sim = Simulation(m, x, v, dt=DT, skin=SKIN, threads=threads)
+    sim.run(1)
+    steps = max(1, int(round(duration / DT / segments)))
+    rows = []
+    for _ in range(segments):
+        r0 = sim.rebuilds
+        t0 = time.perf_counter()
+        sim.run(steps)
+        sec = time.perf_counter() - t0
+        spread = float(np.sqrt(((sim.x - sim.x.mean(axis=0)) ** 2).sum(axis=1).max()))
+        rows.append({"time_s": sim.time, "grain_steps_per_s": n * steps / sec,
+                     "contacts": int(sim.touch.sum()), "rebuilds": sim.rebuilds - r0,
+                     "spread_m": spread})
+    rates = [r["grain_steps_per_s"] for r in rows]
+    return {"grains": n, "velocity": float(velocity), "duration_s": steps * segments * DT,
+            "threads": int(threads), "steps_per_segment": steps, "segments": rows,
+            "compile_s": compile_s,
+            "grain_steps_per_s": statistics.median(rates), "grain_steps_per_s_min": min(rates),
+            "grain_steps_per_s_max": max(rates), "flatness": min(rates) / max(rates)}

@@ -6,7 +6,8 @@ record per pair i < j) and is carried over at each rebuild.
 
 Forces are computed in two phases so threads never race and sums never depend on the thread
 count: phase 1 (parallel over grains) evaluates every touching pair into its own record; phase 2
-(serial, fixed order) adds the records onto the grains.
+(parallel over grains) gathers each grain's records in the serial path's order: first the pairs
+where it is j (ascending i, through a reverse list), then those where it is i (ascending j).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from numba import njit, prange
 from kernel.contact import (DELTA_MAX, DRAG, DT, FADH, INERTIA, KN, KR, KS, KT, MASS, R, REFF,
                             contact_forces, pack_parameters)
 from kernel.files import atomic_file
-from kernel.neighbors import build_neighbors, transfer_springs
+from kernel.neighbors import build_neighbors, reverse_neighbors, transfer_springs
 
 N_SPRING = 7  # ξ_s[3], ξ_r[3], φ
 N_PAIR = 9    # force on i[3], torque on i[3], torque on j[3]
@@ -48,23 +49,25 @@ def _distance2(x, i, j):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, commit, serial):
+def compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touch, f, t,
+                   commit, serial):
     """Forces and torques at the current state; returns the largest overlap among contacts.
 
     serial (one thread): each pair is added onto its grains as soon as it is evaluated. Otherwise
-    phase 1 evaluates the pairs in parallel into `pair` and phase 2 adds them in the same fixed
-    order, so both paths give bit-identical sums.
+    phase 1 evaluates the pairs in parallel into `pair` and phase 2 gathers them per grain in the
+    serial path's order (rstart/rindex: for each grain j, the entries q with index[q] = j, in
+    ascending q), so both paths give bit-identical sums.
     """
     n = x.shape[0]
     two_r2 = (2.0 * P[R]) ** 2
     drag = P[DRAG]
     m = P[MASS]
     inertia = P[INERTIA]
-    for i in range(n):
-        for d in range(3):
-            f[i, d] = -m * drag * v[i, d]
-            t[i, d] = -inertia * drag * w[i, d]
     if serial:
+        for i in range(n):
+            for d in range(3):
+                f[i, d] = -m * drag * v[i, d]
+                t[i, d] = -inertia * drag * w[i, d]
         md = 0.0
         for i in range(n):
             for q in range(start[i], start[i + 1]):
@@ -109,15 +112,21 @@ def compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, commit,
                     for c in range(7):
                         springs[q, c] = 0.0
         maxdelta[i] = md
-    for i in range(n):
-        for q in range(start[i], start[i + 1]):
+    for g in prange(n):
+        for d in range(3):
+            f[g, d] = -m * drag * v[g, d]
+            t[g, d] = -inertia * drag * w[g, d]
+        for r in range(rstart[g], rstart[g + 1]):
+            q = rindex[r]
             if touch[q]:
-                j = index[q]
                 for d in range(3):
-                    f[i, d] += pair[q, d]
-                    f[j, d] -= pair[q, d]
-                    t[i, d] += pair[q, 3 + d]
-                    t[j, d] += pair[q, 6 + d]
+                    f[g, d] -= pair[q, d]
+                    t[g, d] += pair[q, 6 + d]
+        for q in range(start[g], start[g + 1]):
+            if touch[q]:
+                for d in range(3):
+                    f[g, d] += pair[q, d]
+                    t[g, d] += pair[q, 3 + d]
     return maxdelta.max() if n > 0 else 0.0
 
 
@@ -149,8 +158,8 @@ def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, kicks):
 
 
 @njit(cache=True, error_model="numpy")
-def advance(x, v, w, f, t, P, start, index, springs, pair, touch, x_build, half_skin2,
-            nsteps, mid_step, serial):
+def advance(x, v, w, f, t, P, start, index, rstart, rindex, springs, pair, touch, x_build,
+            half_skin2, nsteps, mid_step, serial):
     """Up to nsteps steps. Returns (steps completed, status, largest overlap).
 
     Stops after a drift that moved some grain by more than skin/2 since the last rebuild
@@ -165,7 +174,8 @@ def advance(x, v, w, f, t, P, start, index, springs, pair, touch, x_build, half_
         if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, 1):
             return done, NEED_REBUILD, maxdelta
     while True:
-        md = compute_forces(x, v, w, P, start, index, springs, pair, touch, f, t, True, serial)
+        md = compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touch, f, t,
+                            True, serial)
         if md > maxdelta:
             maxdelta = md
         done += 1
@@ -240,8 +250,9 @@ class Simulation:
         self.rebuilds = 0
         self._rebuild(None)
         # set-up forces, as LAMMPS does, without touching the contact history
-        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.springs,
-                       self.pair, self.touch, self.f, self.t, False, self.serial)
+        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.rstart,
+                       self.rindex, self.springs, self.pair, self.touch, self.f, self.t, False,
+                       self.serial)
 
     @property
     def n(self) -> int:
@@ -260,6 +271,10 @@ class Simulation:
         if old is not None:
             transfer_springs(old[0], old[1], old[2], start, index, springs)
         self.start, self.index, self.springs = start, index, springs
+        if self.serial:  # the one-thread path needs neither the reverse list nor pair records
+            self.rstart, self.rindex = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        else:
+            self.rstart, self.rindex = reverse_neighbors(start, index)
         self.pair = np.zeros((0 if self.serial else len(index), N_PAIR))
         self.touch = np.zeros(len(index), dtype=np.uint8)
         self.x_build = self.x.copy()
@@ -272,9 +287,9 @@ class Simulation:
         mid = False
         while remaining > 0 or mid:
             done, status, md = advance(self.x, self.v, self.w, self.f, self.t, self.P,
-                                       self.start, self.index, self.springs, self.pair,
-                                       self.touch, self.x_build, half_skin2, max(remaining, 1),
-                                       mid, self.serial)
+                                       self.start, self.index, self.rstart, self.rindex,
+                                       self.springs, self.pair, self.touch, self.x_build,
+                                       half_skin2, max(remaining, 1), mid, self.serial)
             self.step += done
             remaining -= done
             self.max_overlap = max(self.max_overlap, md)
@@ -334,6 +349,6 @@ class Simulation:
         np.cumsum(counts, out=old_start[1:])
         self._rebuild((old_start, cj.astype(np.int64), np.ascontiguousarray(cs)))
         # refresh which pairs touch (scratch forces: the saved f, t are the ones to integrate with)
-        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.springs,
-                       self.pair, self.touch, np.zeros_like(self.f), np.zeros_like(self.t), False,
-                       self.serial)
+        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.rstart,
+                       self.rindex, self.springs, self.pair, self.touch, np.zeros_like(self.f),
+                       np.zeros_like(self.t), False, self.serial)

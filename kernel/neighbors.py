@@ -117,6 +117,25 @@ def build_neighbors(x, cutoff):
     return start, index
 
 
+@njit(cache=True)
+def reverse_neighbors(start, index):
+    """For each grain j, the entries q of the half list with index[q] = j, in ascending q (so in
+    ascending i): CSR (rstart[N+1], rindex[M])."""
+    n = start.shape[0] - 1
+    rstart = np.zeros(n + 1, dtype=np.int64)
+    for q in range(index.shape[0]):
+        rstart[index[q] + 1] += 1
+    for g in range(n):
+        rstart[g + 1] += rstart[g]
+    fill = rstart[:-1].copy()
+    rindex = np.empty(index.shape[0], dtype=np.int64)
+    for q in range(index.shape[0]):
+        j = index[q]
+        rindex[fill[j]] = q
+        fill[j] += 1
+    return rstart, rindex
+
+
 def spatial_order(x, cell):
     """A permutation that puts grains of the same cell (edge `cell`) next to each other in memory.
 

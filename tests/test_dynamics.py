@@ -6,7 +6,7 @@ import pytest
 
 from conftest import lattice_cluster, two_cluster_collision
 from kernel.integrate import Simulation, check_time_step
-from kernel.neighbors import build_neighbors
+from kernel.neighbors import build_neighbors, reverse_neighbors
 from kernel.pair import capture_velocity, grain_flat, grain_grain, grain_grain_1d
 from schemas import Material
 
@@ -172,6 +172,11 @@ def test_neighbour_list_matches_brute_force_over_any_spread(silica):
     assert found == set(zip(i.tolist(), j.tolist()))
     for a in range(len(x)):
         assert np.all(np.diff(index[start[a]:start[a + 1]]) > 0)   # each list sorted by j
+    # the reverse list (the parallel force gather) names, for each j, its entries in ascending q
+    rstart, rindex = reverse_neighbors(start, index)
+    for b in range(len(x)):
+        expected = np.nonzero(index == b)[0]
+        assert np.array_equal(rindex[rstart[b]:rstart[b + 1]], expected)
 
 
 def test_collision_conserves_momentum_and_breaks_contacts(silica):
