@@ -1,7 +1,7 @@
 # The paper's 8 geometries x 9 velocities at reduced size, 3 replicas (a few CPU-hours).
 # Duration scaled with the aggregate radius: 200 us x (300/20000)^(1/3) = 49 us.
 # Early stop: a run ends once N1 and the fragment count have held for 10 us; campaigns/
-# validation-fixed.yaml repeats replica 0 of two geometries at the full 49 us to measure what
+# validation-fixed.yaml repeats replica 0 of sph-sph at the full 49 us to measure what
 # that costs in accuracy and saves in time (docs/validation.md, docs/performance.md).
 name: validation
 material:
