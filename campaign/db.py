@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Optional
 
 from sqlalchemy import (JSON, Float, ForeignKey, Integer, String, Text, create_engine, event,
-                        inspect, select, text)
+                        insert, inspect, select, text)
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
@@ -243,10 +243,13 @@ def open_database(db: str, create: bool = True) -> Engine:
 
 
 def _create(engine: Engine) -> None:
-    Base.metadata.create_all(engine)
-    with Session(engine) as s, s.begin():
-        s.add(Meta(key="schema_version", value=str(SCHEMA_VERSION)))
-        s.execute(text(RESULTS_VIEW))
+    # one transaction (SQLite's DDL is transactional): a kill while creating leaves no half schema
+    with engine.begin() as conn:
+        if engine.dialect.name == "sqlite":
+            conn.exec_driver_sql("BEGIN")  # else pysqlite runs each CREATE in autocommit
+        Base.metadata.create_all(conn)
+        conn.execute(insert(Meta).values(key="schema_version", value=str(SCHEMA_VERSION)))
+        conn.execute(text(RESULTS_VIEW))
 
 
 def register(engine: Engine, spec, runs, workroot: Path) -> tuple[Campaign, int]:

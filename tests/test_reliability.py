@@ -48,6 +48,19 @@ def outcomes(db):
     return rows, sizes, series, n_out
 
 
+def planned(db) -> bool:
+    """The database exists and holds the planned campaign."""
+    if not db.exists():
+        return False
+    con = sqlite3.connect(db)
+    try:
+        return con.execute("SELECT COUNT(*) FROM runs").fetchone()[0] > 0
+    except sqlite3.OperationalError:
+        return False
+    finally:
+        con.close()
+
+
 def fresh(tmp_path, name, reference_dir):
     """A new folder with the spec and the reference's aggregate cache (saves the relaxations)."""
     d = tmp_path / name
@@ -93,6 +106,12 @@ def test_kill_anywhere_then_resume(reference, tmp_path):
         except ProcessLookupError:
             pass  # it had finished already: resume must then do nothing
         proc.wait(timeout=120)
+        if not planned(db):
+            # killed before the plan was stored (a slow start under load): nothing to resume yet,
+            # `resume` says so, and running the spec again starts it
+            if not db.exists():
+                assert "no such database" in cli("resume", db=db, check=False).stderr
+            cli("run", d / "mini.yaml", "--workers", "2", db=db)
         cli("resume", db=db, check=False)
         cli("resume", db=db)  # a second resume finds nothing left, or finishes what a kill failed
         got = outcomes(db)
@@ -200,3 +219,22 @@ def test_read_only_run_folder_is_a_clear_error(reference, tmp_path):
         assert res.stderr.strip().count("\n") == 0
     finally:
         subprocess.run(["umount", str(ro)])
+
+
+def test_database_creation_is_all_or_nothing(tmp_path, monkeypatch):
+    """A failure (or kill) while the schema is made leaves an empty file that a rerun fills."""
+    from campaign import db as dbmod
+    from campaign.errors import UserError
+    path = tmp_path / "db.sqlite"
+    monkeypatch.setattr(dbmod, "RESULTS_VIEW", "CREATE VIEW results AS SELECT FROM")  # fails last
+    with pytest.raises(UserError):
+        dbmod.open_database(str(path))
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT name FROM sqlite_master").fetchall() == []
+    con.close()
+    monkeypatch.undo()
+    dbmod.open_database(str(path)).dispose()
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() == (
+        str(dbmod.SCHEMA_VERSION),)
+    con.close()
