@@ -249,10 +249,12 @@ class Simulation:
         self.max_overlap = 0.0
         self.rebuilds = 0
         self._rebuild(None)
-        # set-up forces, as LAMMPS does, without touching the contact history
+        self._set_up_forces(self.f, self.t)  # as LAMMPS does, before the first step
+
+    def _set_up_forces(self, f, t) -> None:
+        """Forces of the current state into f, t (and which pairs touch), history untouched."""
         compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.rstart,
-                       self.rindex, self.springs, self.pair, self.touch, self.f, self.t, False,
-                       self.serial)
+                       self.rindex, self.springs, self.pair, self.touch, f, t, False, self.serial)
 
     @property
     def n(self) -> int:
@@ -349,6 +351,4 @@ class Simulation:
         np.cumsum(counts, out=old_start[1:])
         self._rebuild((old_start, cj.astype(np.int64), np.ascontiguousarray(cs)))
         # refresh which pairs touch (scratch forces: the saved f, t are the ones to integrate with)
-        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.rstart,
-                       self.rindex, self.springs, self.pair, self.touch, np.zeros_like(self.f),
-                       np.zeros_like(self.t), False, self.serial)
+        self._set_up_forces(np.zeros_like(self.f), np.zeros_like(self.t))
