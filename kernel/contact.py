@@ -76,14 +76,15 @@ def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
     return sx, sy, sz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
-                   s, q, P):
+                   s0, s1, s2, s3, s4, s5, s6, P):
     """Forces of one touching contact (L < 2r). d = x_j − x_i, vr = v_j − v_i.
 
-    s[q]: the contact's spring state, 7 floats (ξ_s[q, 3], ξ_r[3], φ), updated in place (the row
-    index is passed rather than a row view, which would cost reference counting in the hot loop).
-    Returns (force on i [3], torque on i [3], torque on j [3]); the force on j is −(force on i).
+    s0..s6: the contact's spring state (ξ_s[3], ξ_r[3], φ) before the step. Pure scalar in and
+    out, so that `contact_block` can evaluate many contacts side by side in SIMD lanes.
+    Returns (force on i [3], torque on i [3], torque on j [3], overlap δ, spring state after
+    [7]); the force on j is −(force on i).
     """
     inv = 1.0 / L
     nx = dx * inv
@@ -114,13 +115,10 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
         vtx = vrx - vn * nx - arm * (sy * nz - sz * ny)
         vty = vry - vn * ny - arm * (sz * nx - sx * nz)
         vtz = vrz - vn * nz - arm * (sx * ny - sy * nx)
-        a, b, c = spring_update(s[q, 0], s[q, 1], s[q, 2], nx, ny, nz, vtx, vty, vtz, dt, P[XS_C])
-        s[q, 0] = a
-        s[q, 1] = b
-        s[q, 2] = c
-        ftx = P[KS] * a
-        fty = P[KS] * b
-        ftz = P[KS] * c
+        s0, s1, s2 = spring_update(s0, s1, s2, nx, ny, nz, vtx, vty, vtz, dt, P[XS_C])
+        ftx = P[KS] * s0
+        fty = P[KS] * s1
+        ftz = P[KS] * s2
         fx += ftx
         fy += fty
         fz += ftz
@@ -144,14 +142,11 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
         urx = reff * (oy * nz - oz * ny)
         ury = reff * (oz * nx - ox * nz)
         urz = reff * (ox * ny - oy * nx)
-        a, b, c = spring_update(s[q, 3], s[q, 4], s[q, 5], nx, ny, nz, urx, ury, urz, dt, P[XR_C])
-        s[q, 3] = a
-        s[q, 4] = b
-        s[q, 5] = c
+        s3, s4, s5 = spring_update(s3, s4, s5, nx, ny, nz, urx, ury, urz, dt, P[XR_C])
         k = -P[KR] * reff
-        cx = k * (ny * c - nz * b)
-        cy = k * (nz * a - nx * c)
-        cz = k * (nx * b - ny * a)
+        cx = k * (ny * s5 - nz * s4)
+        cy = k * (nz * s3 - nx * s5)
+        cz = k * (nx * s4 - ny * s3)
         tix += cx
         tiy += cy
         tiz += cz
@@ -161,13 +156,9 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
 
     # twisting: φ += (ω_i − ω_j)·n dt; torque on i = −k_t φ n
     if P[KT] > 0.0:
-        phi = s[q, 6] + ((wix - wjx) * nx + (wiy - wjy) * ny + (wiz - wjz) * nz) * dt
-        if phi > P[PHI_C]:
-            phi = P[PHI_C]
-        elif phi < -P[PHI_C]:
-            phi = -P[PHI_C]
-        s[q, 6] = phi
-        k = -P[KT] * phi
+        s6 = min(max(s6 + ((wix - wjx) * nx + (wiy - wjy) * ny + (wiz - wjz) * nz) * dt,
+                     -P[PHI_C]), P[PHI_C])
+        k = -P[KT] * s6
         tix += k * nx
         tiy += k * ny
         tiz += k * nz
@@ -175,4 +166,40 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
         tjy -= k * ny
         tjz -= k * nz
 
-    return fx, fy, fz, tix, tiy, tiz, tjx, tjy, tjz, delta
+    return (fx, fy, fz, tix, tiy, tiz, tjx, tjy, tjz, delta, s0, s1, s2, s3, s4, s5, s6)
+
+
+# rows of the contact block's input (d = x_j − x_i, |d|², v_j − v_i, ω_i, ω_j, springs) and
+# output (force on i, torque on i, torque on j, overlap, springs after)
+BLOCK = 256  # contacts per block: its buffers stay in L1/L2
+IN_D, IN_L2, IN_VR, IN_WI, IN_WJ, IN_S, N_IN = 0, 3, 4, 7, 10, 13, 20
+OUT_F, OUT_TI, OUT_TJ, OUT_DELTA, OUT_S, N_OUT = 0, 3, 6, 9, 10, 17
+
+
+@njit(cache=True, error_model="numpy")
+def contact_block(inb, outb, n, P):
+    """Contacts 0..n-1 (n <= BLOCK) of a block: contact c's input k is inb[k * BLOCK + c]
+    (N_IN rows), its output k goes to outb[k * BLOCK + c] (N_OUT rows).
+
+    Columns are independent, so LLVM evaluates 4 contacts at once in SIMD registers; the
+    arithmetic is that of one contact_forces call per column, bit for bit. The row stride is a
+    compile-time constant so that LLVM sees that inputs and outputs cannot overlap.
+    """
+    # the parameters as a tuple: constants in registers, which the stores to outb cannot alias
+    p = (P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
+         P[14], P[15])
+    B = BLOCK
+    for c in range(n):
+        res = contact_forces(inb[c], inb[B + c], inb[2 * B + c], np.sqrt(inb[3 * B + c]),
+                             inb[4 * B + c], inb[5 * B + c], inb[6 * B + c],
+                             inb[7 * B + c], inb[8 * B + c], inb[9 * B + c],
+                             inb[10 * B + c], inb[11 * B + c], inb[12 * B + c],
+                             inb[13 * B + c], inb[14 * B + c], inb[15 * B + c], inb[16 * B + c],
+                             inb[17 * B + c], inb[18 * B + c], inb[19 * B + c], p)
+        outb[c], outb[B + c], outb[2 * B + c] = res[0], res[1], res[2]
+        outb[3 * B + c], outb[4 * B + c], outb[5 * B + c] = res[3], res[4], res[5]
+        outb[6 * B + c], outb[7 * B + c], outb[8 * B + c] = res[6], res[7], res[8]
+        outb[9 * B + c] = res[9]
+        outb[10 * B + c], outb[11 * B + c], outb[12 * B + c] = res[10], res[11], res[12]
+        outb[13 * B + c], outb[14 * B + c], outb[15 * B + c] = res[13], res[14], res[15]
+        outb[16 * B + c] = res[16]

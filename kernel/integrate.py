@@ -17,8 +17,9 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from kernel.contact import (DELTA_MAX, DRAG, DT, FADH, INERTIA, KN, KR, KS, KT, MASS, R, REFF,
-                            contact_forces, pack_parameters)
+from kernel.contact import (BLOCK, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S, IN_VR, IN_WI,
+                            IN_WJ, INERTIA, KN, KR, KS, KT, MASS, N_IN, N_OUT, OUT_DELTA, OUT_F,
+                            OUT_S, OUT_TI, OUT_TJ, R, contact_block, pack_parameters)
 from kernel.files import atomic_file
 from kernel.neighbors import build_neighbors, reverse_neighbors, transfer_springs
 
@@ -29,89 +30,111 @@ N_PAIR = 9    # force on i[3], torque on i[3], torque on j[3]
 OK, NEED_REBUILD, OVERLAP_TOO_LARGE = 0, 1, 2
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _pair(x, v, w, P, springs, q, i, j, L2, commit):
-    if commit:
-        s, qs = springs, q
-    else:  # set-up forces leave the history untouched
-        s, qs = springs[q:q + 1].copy(), 0
-    return contact_forces(x[j, 0] - x[i, 0], x[j, 1] - x[i, 1], x[j, 2] - x[i, 2], np.sqrt(L2),
-                          v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2],
-                          w[i, 0], w[i, 1], w[i, 2], w[j, 0], w[j, 1], w[j, 2], s, qs, P)
+@njit(cache=True, error_model="numpy")
+def _flush(nb, inb, outb, cq, ci, cj, P, springs, f, t, pair, serial):
+    """Evaluate the nb gathered contacts; add them onto f, t (serial) or store them in `pair`;
+    write their springs back. Returns their largest overlap."""
+    contact_block(inb, outb, nb, P)
+    B = BLOCK
+    md = 0.0
+    for c in range(nb):
+        q = cq[c]
+        if serial:
+            i = ci[c]
+            j = cj[c]
+            for d in range(3):
+                f[i, d] += outb[(OUT_F + d) * B + c]
+                f[j, d] -= outb[(OUT_F + d) * B + c]
+                t[i, d] += outb[(OUT_TI + d) * B + c]
+                t[j, d] += outb[(OUT_TJ + d) * B + c]
+        else:
+            for k in range(N_PAIR):
+                pair[q, k] = outb[k * B + c]
+        for k in range(N_SPRING):
+            springs[q, k] = outb[(OUT_S + k) * B + c]
+        if outb[OUT_DELTA * B + c] > md:
+            md = outb[OUT_DELTA * B + c]
+    return md
 
 
-@njit(cache=True, inline="always")
-def _distance2(x, i, j):
-    dx = x[j, 0] - x[i, 0]
-    dy = x[j, 1] - x[i, 1]
-    dz = x[j, 2] - x[i, 2]
-    return dx * dx + dy * dy + dz * dz
+@njit(cache=True, error_model="numpy")
+def _contacts(i0, i1, x, v, w, P, start, index, springs, pair, touch, f, t, serial):
+    """The contacts of grains i0..i1-1 (as i), in order of (i, q): gathered a block at a time
+    into column buffers, evaluated side by side by contact_block, then scattered. Pairs that do
+    not touch lose their history. Returns the largest overlap."""
+    B = BLOCK
+    inb = np.empty(N_IN * B)
+    outb = np.empty(N_OUT * B)
+    cq = np.empty(B, dtype=np.int64)
+    ci = np.empty(B, dtype=np.int64)
+    cj = np.empty(B, dtype=np.int64)
+    two_r2 = (2.0 * P[R]) ** 2
+    md = 0.0
+    nb = 0
+    for i in range(i0, i1):
+        for q in range(start[i], start[i + 1]):
+            j = index[q]
+            dx = x[j, 0] - x[i, 0]
+            dy = x[j, 1] - x[i, 1]
+            dz = x[j, 2] - x[i, 2]
+            L2 = dx * dx + dy * dy + dz * dz
+            if L2 < two_r2 and L2 > 0.0:
+                touch[q] = 1
+                inb[(IN_D + 0) * B + nb] = dx
+                inb[(IN_D + 1) * B + nb] = dy
+                inb[(IN_D + 2) * B + nb] = dz
+                inb[IN_L2 * B + nb] = L2
+                for d in range(3):
+                    inb[(IN_VR + d) * B + nb] = v[j, d] - v[i, d]
+                    inb[(IN_WI + d) * B + nb] = w[i, d]
+                    inb[(IN_WJ + d) * B + nb] = w[j, d]
+                for k in range(N_SPRING):
+                    inb[(IN_S + k) * B + nb] = springs[q, k]
+                cq[nb] = q
+                ci[nb] = i
+                cj[nb] = j
+                nb += 1
+                if nb == B:
+                    md = max(md, _flush(nb, inb, outb, cq, ci, cj, P, springs, f, t, pair,
+                                        serial))
+                    nb = 0
+            else:
+                touch[q] = 0
+                if L2 == 0.0:
+                    md = 2.0 * P[R]  # coincident grains: an overlap beyond any bound
+                else:
+                    for k in range(N_SPRING):
+                        springs[q, k] = 0.0  # contact lost (L >= 2r): history discarded
+    if nb > 0:
+        md = max(md, _flush(nb, inb, outb, cq, ci, cj, P, springs, f, t, pair, serial))
+    return md
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touch, f, t,
-                   commit, serial):
+def compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touch, f, t, threads):
     """Forces and torques at the current state; returns the largest overlap among contacts.
 
-    serial (one thread): each pair is added onto its grains as soon as it is evaluated. Otherwise
-    phase 1 evaluates the pairs in parallel into `pair` and phase 2 gathers them per grain in the
-    serial path's order (rstart/rindex: for each grain j, the entries q with index[q] = j, in
-    ascending q), so both paths give bit-identical sums.
+    threads == 1: each contact is added onto its grains in order of (i, q). Otherwise
+    phase 1 evaluates the contacts of chunks of grains in parallel into `pair` and phase 2
+    gathers them per grain in the serial path's order (rstart/rindex: for each grain j, the
+    entries q with index[q] = j, in ascending q), so both paths give bit-identical sums.
     """
     n = x.shape[0]
-    two_r2 = (2.0 * P[R]) ** 2
     drag = P[DRAG]
     m = P[MASS]
     inertia = P[INERTIA]
-    if serial:
+    if threads == 1:
         for i in range(n):
             for d in range(3):
                 f[i, d] = -m * drag * v[i, d]
                 t[i, d] = -inertia * drag * w[i, d]
-        md = 0.0
-        for i in range(n):
-            for q in range(start[i], start[i + 1]):
-                j = index[q]
-                L2 = _distance2(x, i, j)
-                if L2 < two_r2 and L2 > 0.0:
-                    res = _pair(x, v, w, P, springs, q, i, j, L2, commit)
-                    touch[q] = 1
-                    for d in range(3):
-                        f[i, d] += res[d]
-                        f[j, d] -= res[d]
-                        t[i, d] += res[3 + d]
-                        t[j, d] += res[6 + d]
-                    if res[9] > md:
-                        md = res[9]
-                else:
-                    touch[q] = 0
-                    if L2 == 0.0:
-                        md = 2.0 * P[R]  # coincident grains: an overlap beyond any bound
-                    elif commit:
-                        for c in range(7):
-                            springs[q, c] = 0.0  # contact lost (L >= 2r): history discarded
-        return md
-    maxdelta = np.zeros(n)
-    for i in prange(n):
-        md = 0.0
-        for q in range(start[i], start[i + 1]):
-            j = index[q]
-            L2 = _distance2(x, i, j)
-            if L2 < two_r2 and L2 > 0.0:
-                res = _pair(x, v, w, P, springs, q, i, j, L2, commit)
-                for c in range(9):
-                    pair[q, c] = res[c]
-                touch[q] = 1
-                if res[9] > md:
-                    md = res[9]
-            else:
-                touch[q] = 0
-                if L2 == 0.0:
-                    md = 2.0 * P[R]
-                elif commit:
-                    for c in range(7):
-                        springs[q, c] = 0.0
-        maxdelta[i] = md
+        return _contacts(0, n, x, v, w, P, start, index, springs, pair, touch, f, t, True)
+    chunks = 8 * threads  # any split gives the same records
+    size = (n + chunks - 1) // chunks
+    maxdelta = np.zeros(chunks)
+    for k in prange(chunks):
+        maxdelta[k] = _contacts(min(k * size, n), min((k + 1) * size, n), x, v, w, P, start,
+                                index, springs, pair, touch, f, t, False)
     for g in prange(n):
         for d in range(3):
             f[g, d] = -m * drag * v[g, d]
@@ -127,7 +150,7 @@ def compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touc
                 for d in range(3):
                     f[g, d] += pair[q, d]
                     t[g, d] += pair[q, 3 + d]
-    return maxdelta.max() if n > 0 else 0.0
+    return maxdelta.max()
 
 
 @njit(cache=True, parallel=True)
@@ -159,7 +182,7 @@ def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, kicks):
 
 @njit(cache=True, error_model="numpy")
 def advance(x, v, w, f, t, P, start, index, rstart, rindex, springs, pair, touch, x_build,
-            half_skin2, nsteps, mid_step, serial):
+            half_skin2, nsteps, mid_step, threads):
     """Up to nsteps steps. Returns (steps completed, status, largest overlap).
 
     Stops after a drift that moved some grain by more than skin/2 since the last rebuild
@@ -175,7 +198,7 @@ def advance(x, v, w, f, t, P, start, index, rstart, rindex, springs, pair, touch
             return done, NEED_REBUILD, maxdelta
     while True:
         md = compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touch, f, t,
-                            True, serial)
+                            threads)
         if md > maxdelta:
             maxdelta = md
         done += 1
@@ -234,7 +257,7 @@ class Simulation:
         check_time_step(material, dt)
         threads = max(1, min(int(threads or 1), numba.config.NUMBA_NUM_THREADS))
         numba.set_num_threads(threads)
-        self.serial = threads == 1  # same sums either way; one thread skips the pair buffer
+        self.threads = threads  # same sums for any count; one thread skips the pair buffer
         self.material = material
         self.P = pack_parameters(material, dt, drag_time, max_overlap_fraction)
         self.dt = dt
@@ -252,9 +275,10 @@ class Simulation:
         self._set_up_forces(self.f, self.t)  # as LAMMPS does, before the first step
 
     def _set_up_forces(self, f, t) -> None:
-        """Forces of the current state into f, t (and which pairs touch), history untouched."""
+        """Forces of the current state into f, t (and which pairs touch), history untouched
+        (they update a copy of the springs)."""
         compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.rstart,
-                       self.rindex, self.springs, self.pair, self.touch, f, t, False, self.serial)
+                       self.rindex, self.springs.copy(), self.pair, self.touch, f, t, self.threads)
 
     @property
     def n(self) -> int:
@@ -273,11 +297,11 @@ class Simulation:
         if old is not None:
             transfer_springs(old[0], old[1], old[2], start, index, springs)
         self.start, self.index, self.springs = start, index, springs
-        if self.serial:  # the one-thread path needs neither the reverse list nor pair records
+        if self.threads == 1:  # the one-thread path needs neither the reverse list nor pair records
             self.rstart, self.rindex = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
         else:
             self.rstart, self.rindex = reverse_neighbors(start, index)
-        self.pair = np.zeros((0 if self.serial else len(index), N_PAIR))
+        self.pair = np.zeros((0 if self.threads == 1 else len(index), N_PAIR))
         self.touch = np.zeros(len(index), dtype=np.uint8)
         self.x_build = self.x.copy()
         self.rebuilds += 1
@@ -291,7 +315,7 @@ class Simulation:
             done, status, md = advance(self.x, self.v, self.w, self.f, self.t, self.P,
                                        self.start, self.index, self.rstart, self.rindex,
                                        self.springs, self.pair, self.touch, self.x_build,
-                                       half_skin2, max(remaining, 1), mid, self.serial)
+                                       half_skin2, max(remaining, 1), mid, self.threads)
             self.step += done
             remaining -= done
             self.max_overlap = max(self.max_overlap, md)

@@ -13,8 +13,7 @@ def normal_of_kernel(material, delta, vn=0.0):
     """Scalar normal force (positive repulsive) as the kernel computes it, grains along x."""
     P = pack_parameters(material, 50e-12)
     L = 2 * material.radius - delta
-    s = np.zeros(7)
-    res = contact_forces(L, 0.0, 0.0, L, vn, 0.0, 0.0, 0, 0, 0, 0, 0, 0, s.reshape(1, 7), 0, P)
+    res = contact_forces(L, 0.0, 0.0, L, vn, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, P)
     return -res[0]  # force on i is −F_n n with n = +x
 
 
@@ -60,12 +59,13 @@ def drive(material, vrel, wi, wj, nsteps, dt=1e-12):
     """Prescribed kinematics at δ_eq (i at origin, j on +x); returns forces/torques per step."""
     P = pack_parameters(material, dt)
     L = 2 * material.radius - material.equilibrium_overlap
-    s = np.zeros((1, 7))
+    s = np.zeros(7)
     out = np.empty((nsteps, 9))
     for k in range(nsteps):
-        res = contact_forces(L, 0.0, 0.0, L, *vrel[k], *wi[k], *wj[k], s, 0, P)
+        res = contact_forces(L, 0.0, 0.0, L, *vrel[k], *wi[k], *wj[k], *s, P)
         out[k] = res[:9]
-    return out, s[0]
+        s[:] = res[10:]
+    return out, s
 
 
 def test_T8_sliding_loop(silica):
