@@ -4,10 +4,10 @@ Per step: half kick, drift, forces at x(t+Δt) with half-step velocities (spring
 those), half kick. The contact history lives on the neighbour-list entries (one 7-float spring
 record per pair i < j) and is carried over at each rebuild.
 
-Forces are computed in two phases so threads never race and sums never depend on the thread
-count: phase 1 (parallel over grains) evaluates every touching pair into its own record; phase 2
-(parallel over grains) gathers each grain's records in the serial path's order: first the pairs
-where it is j (ascending i, through a reverse list), then those where it is i (ascending j).
+Forces never depend on the thread count: the grains are split into index ranges (chunks), and
+every grain's force is summed in the one-thread order of contacts, (i, q) ascending. Pairs
+within a chunk are added onto both grains at once; the few pairs between chunks are evaluated
+first, into records, which each grain then takes in their place in that order (compute_forces).
 """
 from __future__ import annotations
 
@@ -21,59 +21,89 @@ from kernel.contact import (BLOCK, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S,
                             IN_WJ, INERTIA, KN, KR, KS, KT, MASS, N_IN, N_OUT, OUT_DELTA, OUT_F,
                             OUT_S, OUT_TI, OUT_TJ, R, contact_block, pack_parameters)
 from kernel.files import atomic_file
-from kernel.neighbors import build_neighbors, reverse_neighbors, transfer_springs
+from kernel.neighbors import build_neighbors, cross_entries, transfer_springs
 
 N_SPRING = 7  # ξ_s[3], ξ_r[3], φ
 N_PAIR = 9    # force on i[3], torque on i[3], torque on j[3]
+CHUNKS_PER_THREAD = 2
 
 # status codes returned by the stepping loop
 OK, NEED_REBUILD, OVERLAP_TOO_LARGE = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy")
-def _flush(nb, inb, outb, cq, ci, cj, P, springs, f, t, pair, serial):
-    """Evaluate the nb gathered contacts; add them onto f, t (serial) or store them in `pair`;
-    write their springs back. Returns their largest overlap."""
+def _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t, pair):
+    """Evaluate the nb gathered contacts, write their springs back, and either store them as
+    cross records (`pair` row q) or apply the ns queued additions in their order: order[e] >= 0
+    is an evaluated column, added onto both its grains; order[e] < 0 is the cross record of
+    entry q = −order[e] − 1, added onto its grain i. Returns the largest overlap."""
     contact_block(inb, outb, nb, P)
     B = BLOCK
     md = 0.0
     for c in range(nb):
-        q = cq[c]
-        if serial:
-            i = ci[c]
-            j = cj[c]
-            for d in range(3):
-                f[i, d] += outb[(OUT_F + d) * B + c]
-                f[j, d] -= outb[(OUT_F + d) * B + c]
-                t[i, d] += outb[(OUT_TI + d) * B + c]
-                t[j, d] += outb[(OUT_TJ + d) * B + c]
-        else:
-            for k in range(N_PAIR):
-                pair[q, k] = outb[k * B + c]
         for k in range(N_SPRING):
-            springs[q, k] = outb[(OUT_S + k) * B + c]
+            springs[cq[c], k] = outb[(OUT_S + k) * B + c]
         if outb[OUT_DELTA * B + c] > md:
             md = outb[OUT_DELTA * B + c]
+        if cross:
+            for k in range(N_PAIR):
+                pair[cq[c], k] = outb[k * B + c]
+    if not cross:
+        for e in range(ns):
+            c = order[e]
+            if c >= 0:
+                i = ci[c]
+                j = cj[c]
+                for d in range(3):
+                    f[i, d] += outb[(OUT_F + d) * B + c]
+                    f[j, d] -= outb[(OUT_F + d) * B + c]
+                    t[i, d] += outb[(OUT_TI + d) * B + c]
+                    t[j, d] += outb[(OUT_TJ + d) * B + c]
+            else:
+                q = -c - 1
+                i = ci[B + e]
+                for d in range(3):
+                    f[i, d] += pair[q, OUT_F + d]
+                    t[i, d] += pair[q, OUT_TI + d]
     return md
 
 
 @njit(cache=True, error_model="numpy")
-def _contacts(i0, i1, x, v, w, P, start, index, springs, pair, touch, f, t, serial):
-    """The contacts of grains i0..i1-1 (as i), in order of (i, q): gathered a block at a time
-    into column buffers, evaluated side by side by contact_block, then scattered. Pairs that do
-    not touch lose their history. Returns the largest overlap."""
+def _contacts(i0, i1, cross, x, v, w, P, start, index, springs, touch, f, t, pair):
+    """The contacts of grains i0..i1-1 (as i) in order of (i, q), gathered a block at a time into
+    column buffers and evaluated side by side by contact_block. Pairs that do not touch lose
+    their history. Returns the largest overlap.
+
+    An entry whose j lies beyond this chunk (j >= i1) is a cross entry. cross=True evaluates
+    only those, into their `pair` records. cross=False evaluates the others onto f, t and adds
+    each touching cross record onto its grain i at its place in the order, so that every
+    grain's sum has the one-thread order.
+    """
     B = BLOCK
     inb = np.empty(N_IN * B)
     outb = np.empty(N_OUT * B)
     cq = np.empty(B, dtype=np.int64)
-    ci = np.empty(B, dtype=np.int64)
+    ci = np.empty(2 * B, dtype=np.int64)  # grain i of a column; [B + e]: of a queued record
     cj = np.empty(B, dtype=np.int64)
+    order = np.empty(B, dtype=np.int64)
     two_r2 = (2.0 * P[R]) ** 2
     md = 0.0
     nb = 0
+    ns = 0
     for i in range(i0, i1):
         for q in range(start[i], start[i + 1]):
             j = index[q]
+            if (j >= i1) != cross:
+                if not cross and touch[q]:  # a cross record, evaluated in phase 1
+                    order[ns] = -q - 1
+                    ci[B + ns] = i
+                    ns += 1
+                    if ns == B:
+                        md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P,
+                                            springs, f, t, pair))
+                        nb = 0
+                        ns = 0
+                continue
             dx = x[j, 0] - x[i, 0]
             dy = x[j, 1] - x[i, 1]
             dz = x[j, 2] - x[i, 2]
@@ -93,11 +123,14 @@ def _contacts(i0, i1, x, v, w, P, start, index, springs, pair, touch, f, t, seri
                 cq[nb] = q
                 ci[nb] = i
                 cj[nb] = j
+                order[ns] = nb
                 nb += 1
-                if nb == B:
-                    md = max(md, _flush(nb, inb, outb, cq, ci, cj, P, springs, f, t, pair,
-                                        serial))
+                ns += 1
+                if ns == B:
+                    md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P,
+                                        springs, f, t, pair))
                     nb = 0
+                    ns = 0
             else:
                 touch[q] = 0
                 if L2 == 0.0:
@@ -105,51 +138,47 @@ def _contacts(i0, i1, x, v, w, P, start, index, springs, pair, touch, f, t, seri
                 else:
                     for k in range(N_SPRING):
                         springs[q, k] = 0.0  # contact lost (L >= 2r): history discarded
-    if nb > 0:
-        md = max(md, _flush(nb, inb, outb, cq, ci, cj, P, springs, f, t, pair, serial))
+    if ns > 0:
+        md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t,
+                            pair))
     return md
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touch, f, t, threads):
+def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
     """Forces and torques at the current state; returns the largest overlap among contacts.
 
-    threads == 1: each contact is added onto its grains in order of (i, q). Otherwise
-    phase 1 evaluates the contacts of chunks of grains in parallel into `pair` and phase 2
-    gathers them per grain in the serial path's order (rstart/rindex: for each grain j, the
-    entries q with index[q] = j, in ascending q), so both paths give bit-identical sums.
+    chunks (Chunks): the grains split into ranges, one or a few per thread. Phase 1 (parallel)
+    evaluates the cross entries (i in one chunk, j in a later one) into records; phase 2
+    (parallel over chunks) starts each grain with its drag and the records where it is j (in
+    ascending i), then adds the chunk's own contacts and its cross records where it is i, in
+    order of (i, q). Every grain's sum is then in the one-thread order, so results are
+    bit-identical for any number of threads.
     """
-    n = x.shape[0]
+    bounds, rstart, rindex, pair = chunks
+    n_chunks = bounds.shape[0] - 1
     drag = P[DRAG]
     m = P[MASS]
     inertia = P[INERTIA]
-    if threads == 1:
-        for i in range(n):
+    maxdelta = np.zeros(n_chunks)
+    if n_chunks > 1:
+        for k in prange(n_chunks):
+            maxdelta[k] = _contacts(bounds[k], bounds[k + 1], True, x, v, w, P, start, index,
+                                    springs, touch, f, t, pair)
+    for k in prange(n_chunks):
+        for g in range(bounds[k], bounds[k + 1]):
             for d in range(3):
-                f[i, d] = -m * drag * v[i, d]
-                t[i, d] = -inertia * drag * w[i, d]
-        return _contacts(0, n, x, v, w, P, start, index, springs, pair, touch, f, t, True)
-    chunks = 8 * threads  # any split gives the same records
-    size = (n + chunks - 1) // chunks
-    maxdelta = np.zeros(chunks)
-    for k in prange(chunks):
-        maxdelta[k] = _contacts(min(k * size, n), min((k + 1) * size, n), x, v, w, P, start,
-                                index, springs, pair, touch, f, t, False)
-    for g in prange(n):
-        for d in range(3):
-            f[g, d] = -m * drag * v[g, d]
-            t[g, d] = -inertia * drag * w[g, d]
-        for r in range(rstart[g], rstart[g + 1]):
-            q = rindex[r]
-            if touch[q]:
-                for d in range(3):
-                    f[g, d] -= pair[q, d]
-                    t[g, d] += pair[q, 6 + d]
-        for q in range(start[g], start[g + 1]):
-            if touch[q]:
-                for d in range(3):
-                    f[g, d] += pair[q, d]
-                    t[g, d] += pair[q, 3 + d]
+                f[g, d] = -m * drag * v[g, d]
+                t[g, d] = -inertia * drag * w[g, d]
+            for r in range(rstart[g], rstart[g + 1]):  # cross records where g is j
+                q = rindex[r]
+                if touch[q]:
+                    for d in range(3):
+                        f[g, d] -= pair[q, OUT_F + d]
+                        t[g, d] += pair[q, OUT_TJ + d]
+        md = _contacts(bounds[k], bounds[k + 1], False, x, v, w, P, start, index, springs,
+                       touch, f, t, pair)
+        maxdelta[k] = max(maxdelta[k], md)
     return maxdelta.max()
 
 
@@ -165,9 +194,8 @@ def _kick(v, w, f, t, hm, hi):
 def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, kicks):
     """`kicks` half kicks (1, or 2 = the end of one step and the start of the next, fused into
     one pass with the same arithmetic), then the drift; returns whether a rebuild is due."""
-    n = x.shape[0]
-    moved = np.zeros(n, dtype=np.uint8)
-    for i in prange(n):
+    moved = 0
+    for i in prange(x.shape[0]):
         d2 = 0.0
         for d in range(3):
             for _ in range(kicks):
@@ -176,13 +204,14 @@ def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, kicks):
             x[i, d] += dt * v[i, d]
             e = x[i, d] - x_build[i, d]
             d2 += e * e
-        moved[i] = d2 > half_skin2
-    return moved.any()
+        if d2 > half_skin2:
+            moved += 1
+    return moved > 0
 
 
 @njit(cache=True, error_model="numpy")
-def advance(x, v, w, f, t, P, start, index, rstart, rindex, springs, pair, touch, x_build,
-            half_skin2, nsteps, mid_step, threads):
+def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, x_build, half_skin2, nsteps,
+            mid_step):
     """Up to nsteps steps. Returns (steps completed, status, largest overlap).
 
     Stops after a drift that moved some grain by more than skin/2 since the last rebuild
@@ -197,8 +226,7 @@ def advance(x, v, w, f, t, P, start, index, rstart, rindex, springs, pair, touch
         if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, 1):
             return done, NEED_REBUILD, maxdelta
     while True:
-        md = compute_forces(x, v, w, P, start, index, rstart, rindex, springs, pair, touch, f, t,
-                            threads)
+        md = compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks)
         if md > maxdelta:
             maxdelta = md
         done += 1
@@ -257,7 +285,7 @@ class Simulation:
         check_time_step(material, dt)
         threads = max(1, min(int(threads or 1), numba.config.NUMBA_NUM_THREADS))
         numba.set_num_threads(threads)
-        self.threads = threads  # same sums for any count; one thread skips the pair buffer
+        self.threads = threads  # the same sums for any count
         self.material = material
         self.P = pack_parameters(material, dt, drag_time, max_overlap_fraction)
         self.dt = dt
@@ -277,8 +305,8 @@ class Simulation:
     def _set_up_forces(self, f, t) -> None:
         """Forces of the current state into f, t (and which pairs touch), history untouched
         (they update a copy of the springs)."""
-        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.rstart,
-                       self.rindex, self.springs.copy(), self.pair, self.touch, f, t, self.threads)
+        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index,
+                       self.springs.copy(), self.touch, f, t, self.chunks)
 
     @property
     def n(self) -> int:
@@ -297,11 +325,13 @@ class Simulation:
         if old is not None:
             transfer_springs(old[0], old[1], old[2], start, index, springs)
         self.start, self.index, self.springs = start, index, springs
-        if self.threads == 1:  # the one-thread path needs neither the reverse list nor pair records
-            self.rstart, self.rindex = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-        else:
-            self.rstart, self.rindex = reverse_neighbors(start, index)
-        self.pair = np.zeros((0 if self.threads == 1 else len(index), N_PAIR))
+        # one chunk for one thread (no cross entries); else a few per thread, for balance
+        n_chunks = 1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads
+        bounds = np.linspace(0, self.n, n_chunks + 1).astype(np.int64)
+        rstart, rindex = cross_entries(start, index, bounds)
+        # records of cross entries only (np.zeros pages untouched elsewhere cost no memory)
+        pair = np.zeros((len(index) if n_chunks > 1 else 0, N_PAIR))
+        self.chunks = (bounds, rstart, rindex, pair)
         self.touch = np.zeros(len(index), dtype=np.uint8)
         self.x_build = self.x.copy()
         self.rebuilds += 1
@@ -313,9 +343,9 @@ class Simulation:
         mid = False
         while remaining > 0 or mid:
             done, status, md = advance(self.x, self.v, self.w, self.f, self.t, self.P,
-                                       self.start, self.index, self.rstart, self.rindex,
-                                       self.springs, self.pair, self.touch, self.x_build,
-                                       half_skin2, max(remaining, 1), mid, self.threads)
+                                       self.start, self.index, self.springs, self.touch,
+                                       self.chunks, self.x_build, half_skin2,
+                                       max(remaining, 1), mid)
             self.step += done
             remaining -= done
             self.max_overlap = max(self.max_overlap, md)

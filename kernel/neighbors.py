@@ -118,21 +118,29 @@ def build_neighbors(x, cutoff):
 
 
 @njit(cache=True)
-def reverse_neighbors(start, index):
-    """For each grain j, the entries q of the half list with index[q] = j, in ascending q (so in
-    ascending i): CSR (rstart[N+1], rindex[M])."""
+def cross_entries(start, index, bounds):
+    """The cross entries of grains split into chunks (bounds[k]..bounds[k+1]): those whose j lies
+    in a later chunk than i. For each grain j, its cross entries q in ascending q (so ascending
+    i), as CSR (rstart[N+1], rindex)."""
     n = start.shape[0] - 1
+    chunk_end = np.empty(n, dtype=np.int64)
+    for k in range(bounds.shape[0] - 1):
+        chunk_end[bounds[k]:bounds[k + 1]] = bounds[k + 1]
     rstart = np.zeros(n + 1, dtype=np.int64)
-    for q in range(index.shape[0]):
-        rstart[index[q] + 1] += 1
+    for i in range(n):
+        for q in range(start[i], start[i + 1]):
+            if index[q] >= chunk_end[i]:
+                rstart[index[q] + 1] += 1
     for g in range(n):
         rstart[g + 1] += rstart[g]
     fill = rstart[:-1].copy()
-    rindex = np.empty(index.shape[0], dtype=np.int64)
-    for q in range(index.shape[0]):
-        j = index[q]
-        rindex[fill[j]] = q
-        fill[j] += 1
+    rindex = np.empty(rstart[n], dtype=np.int64)
+    for i in range(n):
+        for q in range(start[i], start[i + 1]):
+            j = index[q]
+            if j >= chunk_end[i]:
+                rindex[fill[j]] = q
+                fill[j] += 1
     return rstart, rindex
 
 

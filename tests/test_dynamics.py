@@ -6,7 +6,7 @@ import pytest
 
 from conftest import lattice_cluster, two_cluster_collision
 from kernel.integrate import Simulation, check_time_step
-from kernel.neighbors import build_neighbors, reverse_neighbors
+from kernel.neighbors import build_neighbors, cross_entries
 from kernel.pair import capture_velocity, grain_flat, grain_grain, grain_grain_1d
 from schemas import Material
 
@@ -172,11 +172,16 @@ def test_neighbour_list_matches_brute_force_over_any_spread(silica):
     assert found == set(zip(i.tolist(), j.tolist()))
     for a in range(len(x)):
         assert np.all(np.diff(index[start[a]:start[a + 1]]) > 0)   # each list sorted by j
-    # the reverse list (the parallel force gather) names, for each j, its entries in ascending q
-    rstart, rindex = reverse_neighbors(start, index)
+    # the cross entries (pairs between chunks, for threads): for each j, its entries q whose i
+    # lies in an earlier chunk, in ascending q
+    bounds = np.array([0, 300, 301, 800])
+    chunk = np.searchsorted(bounds, np.arange(len(x)), side="right") - 1
+    row = np.repeat(np.arange(len(x)), np.diff(start))
+    rstart, rindex = cross_entries(start, index, bounds)
     for b in range(len(x)):
-        expected = np.nonzero(index == b)[0]
+        expected = np.nonzero((index == b) & (chunk[row] < chunk[b]))[0]
         assert np.array_equal(rindex[rstart[b]:rstart[b + 1]], expected)
+    assert rstart[-1] > 0
 
 
 def test_collision_conserves_momentum_and_breaks_contacts(silica):
@@ -224,6 +229,9 @@ def test_same_inputs_same_result_any_thread_count(silica):
     c = run_collision(silica, 3000, threads=2)
     assert_same_state(a, b)
     assert_same_state(a, c)
+    x, v = two_cluster_collision(silica, k=4, velocity=8.0)
+    _, rstart, rindex, _ = (d := Simulation(silica, x, v, threads=2)).chunks
+    assert d.touch[rindex].sum() > 10   # contacts between chunks go through their records
 
 
 def test_time_step_above_a_tenth_of_the_contact_period_is_refused(silica):
