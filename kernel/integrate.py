@@ -191,31 +191,31 @@ def _kick(v, w, f, t, hm, hi):
 
 
 @njit(cache=True, parallel=True)
-def _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, kicks):
+def _kick_drift(x, v, w, f, t, hm, hi, dt, kicks):
     """`kicks` half kicks (1, or 2 = the end of one step and the start of the next, fused into
-    one pass with the same arithmetic), then the drift; returns whether a rebuild is due."""
-    moved = 0
+    one pass with the same arithmetic), then the drift; returns the largest |v|² drifted with."""
+    v2max = 0.0
     for i in prange(x.shape[0]):
-        d2 = 0.0
+        v2 = 0.0
         for d in range(3):
             for _ in range(kicks):
                 v[i, d] += hm * f[i, d]
                 w[i, d] += hi * t[i, d]
             x[i, d] += dt * v[i, d]
-            e = x[i, d] - x_build[i, d]
-            d2 += e * e
-        if d2 > half_skin2:
-            moved += 1
-    return moved > 0
+            v2 += v[i, d] * v[i, d]
+        v2max = max(v2max, v2)
+    return v2max
 
 
 @njit(cache=True, error_model="numpy")
-def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, x_build, half_skin2, nsteps,
+def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, travel, half_skin, nsteps,
             mid_step):
     """Up to nsteps steps. Returns (steps completed, status, largest overlap).
 
-    Stops after a drift that moved some grain by more than skin/2 since the last rebuild
-    (status NEED_REBUILD, state left mid-step: call again with mid_step=True after rebuilding).
+    travel[0] bounds how far any grain has moved since the last rebuild: the sum over drifts of
+    the largest speed × dt (no grain can have moved further, and it costs no pass over saved
+    positions). Stops after the drift that takes it beyond skin/2 (status NEED_REBUILD, state
+    left mid-step: call again with mid_step=True after rebuilding, which resets travel).
     """
     dt = P[DT]
     hm = 0.5 * dt / P[MASS]
@@ -223,7 +223,8 @@ def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, x_build, hal
     done = 0
     maxdelta = 0.0
     if not mid_step:
-        if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, 1):
+        travel[0] += np.sqrt(_kick_drift(x, v, w, f, t, hm, hi, dt, 1)) * dt
+        if travel[0] > half_skin:
             return done, NEED_REBUILD, maxdelta
     while True:
         md = compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks)
@@ -236,7 +237,8 @@ def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, x_build, hal
         if done >= nsteps:
             _kick(v, w, f, t, hm, hi)
             return done, OK, maxdelta
-        if _kick_drift(x, v, w, f, t, hm, hi, dt, x_build, half_skin2, 2):
+        travel[0] += np.sqrt(_kick_drift(x, v, w, f, t, hm, hi, dt, 2)) * dt
+        if travel[0] > half_skin:
             return done, NEED_REBUILD, maxdelta
 
 
@@ -333,18 +335,17 @@ class Simulation:
         pair = np.zeros((len(index) if n_chunks > 1 else 0, N_PAIR))
         self.chunks = (bounds, rstart, rindex, pair)
         self.touch = np.zeros(len(index), dtype=np.uint8)
-        self.x_build = self.x.copy()
+        self.travel = np.zeros(1)
         self.rebuilds += 1
 
     def run(self, nsteps: int) -> None:
         """Advance nsteps steps; raises NumericalFailure on a non-finite state or a huge overlap."""
-        half_skin2 = (0.5 * self.skin) ** 2
         remaining = int(nsteps)
         mid = False
         while remaining > 0 or mid:
             done, status, md = advance(self.x, self.v, self.w, self.f, self.t, self.P,
                                        self.start, self.index, self.springs, self.touch,
-                                       self.chunks, self.x_build, half_skin2,
+                                       self.chunks, self.travel, 0.5 * self.skin,
                                        max(remaining, 1), mid)
             self.step += done
             remaining -= done

@@ -11,6 +11,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+NEIGHBOR_ROW = 16  # entries per grain in the one-scan build; a grain with more makes it scan twice
 MAX_CELLS_PER_AXIS = 2_000_000  # keys stay inside int64 (2e6³ < 9.2e18): a spread of ~3 m at r = 0.76 µm
 
 
@@ -40,9 +41,8 @@ def _cells(x, cutoff):
     size = 1
     while size < 2 * n + 2:
         size *= 2
-    table_key = np.full(size, -1, dtype=np.int64)
-    table_lo = np.zeros(size, dtype=np.int64)
-    table_hi = np.zeros(size, dtype=np.int64)
+    table = np.zeros((size, 3), dtype=np.int64)  # key, first and end of its run: one cache line
+    table[:, 0] = -1
     p = 0
     while p < n:
         k = keys[order[p]]
@@ -50,13 +50,13 @@ def _cells(x, cutoff):
         while e < n and keys[order[e]] == k:
             e += 1
         h = _slot(k, size)
-        while table_key[h] != -1:
+        while table[h, 0] != -1:
             h = (h + 1) & (size - 1)
-        table_key[h] = k
-        table_lo[h] = p
-        table_hi[h] = e
+        table[h, 0] = k
+        table[h, 1] = p
+        table[h, 2] = e
         p = e
-    return keys, order, ext, ok, table_key, table_lo, table_hi
+    return keys, order, ext, ok, table
 
 
 @njit(cache=True, inline="always")
@@ -65,24 +65,26 @@ def _slot(k, size):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _scan(x, cutoff, keys, order, ext, table_key, table_lo, table_hi, start, out, count_only):
+def _scan(x, cutoff, keys, order, ext, table, first, limit, out, count):
+    """Grain i's neighbours j > i, sorted by j, into out[first[i]:], at most `limit` of them;
+    count[i + 1] = how many it has."""
     n = x.shape[0]
     c2 = cutoff * cutoff
-    size = table_key.shape[0]
+    size = table.shape[0]
     for i in prange(n):
         k0 = keys[i]
         m = 0
-        pos = start[i]
+        pos = first[i]
         for ox in range(-1, 2):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):
                     k = k0 + (ox * ext[1] + oy) * ext[2] + oz
                     h = _slot(k, size)
-                    while table_key[h] != -1 and table_key[h] != k:
+                    while table[h, 0] != -1 and table[h, 0] != k:
                         h = (h + 1) & (size - 1)
-                    if table_key[h] == -1:
+                    if table[h, 0] == -1:
                         continue
-                    for p in range(table_lo[h], table_hi[h]):
+                    for p in range(table[h, 1], table[h, 2]):
                         j = order[p]
                         if j <= i:
                             continue
@@ -90,7 +92,7 @@ def _scan(x, cutoff, keys, order, ext, table_key, table_lo, table_hi, start, out
                         dy = x[j, 1] - x[i, 1]
                         dz = x[j, 2] - x[i, 2]
                         if dx * dx + dy * dy + dz * dz < c2:
-                            if not count_only:
+                            if m < limit:
                                 # insertion sort by j keeps each list canonical
                                 q = pos + m
                                 while q > pos and out[q - 1] > j:
@@ -98,22 +100,37 @@ def _scan(x, cutoff, keys, order, ext, table_key, table_lo, table_hi, start, out
                                     q -= 1
                                 out[q] = j
                             m += 1
-        if count_only:
-            start[i + 1] = m
+        count[i + 1] = m
+
+
+@njit(cache=True, parallel=True)
+def _compact(rows, cap, start, index):
+    for i in prange(start.shape[0] - 1):
+        for m in range(start[i + 1] - start[i]):
+            index[start[i] + m] = rows[i * cap + m]
 
 
 def build_neighbors(x, cutoff):
-    """Half neighbour list (i < j, |x_j − x_i| < cutoff) as CSR: (start[N+1], index[M])."""
+    """Half neighbour list (i < j, |x_j − x_i| < cutoff) as CSR: (start[N+1], index[M]).
+
+    One scan into rows of NEIGHBOR_ROW entries per grain, then compacted; only if some grain has
+    more does a second scan fill the exact CSR."""
     n = x.shape[0]
-    keys, order, ext, ok, tk, tlo, thi = _cells(x, cutoff)
+    keys, order, ext, ok, table = _cells(x, cutoff)
     if not ok:
         raise FloatingPointError("grains spread over more than 2e6 neighbour cells along one axis")
+    cap = NEIGHBOR_ROW
     start = np.zeros(n + 1, dtype=np.int64)
-    dummy = np.empty(0, dtype=np.int64)
-    _scan(x, cutoff, keys, order, ext, tk, tlo, thi, start, dummy, True)
+    rows = np.empty(n * cap, dtype=np.int64)
+    _scan(x, cutoff, keys, order, ext, table, np.arange(0, n * cap, cap), cap, rows, start)
+    full = n > 0 and start.max() > cap
     np.cumsum(start, out=start)
     index = np.empty(start[-1], dtype=np.int64)
-    _scan(x, cutoff, keys, order, ext, tk, tlo, thi, start, index, False)
+    if full:
+        _scan(x, cutoff, keys, order, ext, table, start[:-1].copy(), n + 1, index,
+              np.zeros(n + 1, dtype=np.int64))
+    else:
+        _compact(rows, cap, start, index)
     return start, index
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from conftest import lattice_cluster, two_cluster_collision
 from kernel.integrate import Simulation, check_time_step
-from kernel.neighbors import build_neighbors, cross_entries
+from kernel.neighbors import NEIGHBOR_ROW, build_neighbors, cross_entries
 from kernel.pair import capture_velocity, grain_flat, grain_grain, grain_grain_1d
 from schemas import Material
 
@@ -160,12 +160,16 @@ def test_T12_energy_never_increases_with_dissipation(silica):
     assert e[-1] < e[0]
 
 
-def test_neighbour_list_matches_brute_force_over_any_spread(silica):
+@pytest.mark.parametrize("crowded", [False, True])
+def test_neighbour_list_matches_brute_force_over_any_spread(silica, crowded):
     rng = np.random.default_rng(0)
     x = rng.uniform(0, 20e-6, (800, 3))
     x[:50] *= 500.0   # some grains millimetres away
+    if crowded:       # grains with more entries than a row of the one-scan build: two scans
+        x[50:120] = rng.uniform(0, 2e-6, (70, 3))
     cutoff = 2 * silica.radius + 1e-7
     start, index = build_neighbors(x, cutoff)
+    assert (np.diff(start).max() > NEIGHBOR_ROW) == crowded
     d = np.linalg.norm(x[:, None] - x[None], axis=-1)
     i, j = np.nonzero(np.triu(d < cutoff, 1))
     found = {(a, b) for a in range(len(x)) for b in index[start[a]:start[a + 1]]}
