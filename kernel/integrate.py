@@ -69,15 +69,15 @@ def _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t, pair):
 
 
 @njit(cache=True, error_model="numpy")
-def _contacts(i0, i1, cross, x, v, w, P, start, index, springs, touch, f, t, pair):
+def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f, t, pair):
     """The contacts of grains i0..i1-1 (as i) in order of (i, q), gathered a block at a time into
     column buffers and evaluated side by side by contact_block. Pairs that do not touch lose
     their history. Returns the largest overlap.
 
     An entry whose j lies beyond this chunk (j >= i1) is a cross entry. cross=True evaluates
-    only those, into their `pair` records. cross=False evaluates the others onto f, t and adds
-    each touching cross record onto its grain i at its place in the order, so that every
-    grain's sum has the one-thread order.
+    only those (grain xi[e], entry xq[e]), into their `pair` records. cross=False evaluates the
+    others onto f, t and adds each touching cross record onto its grain i at its place in the
+    order, so that every grain's sum has the one-thread order.
     """
     B = BLOCK
     inb = np.empty(N_IN * B)
@@ -90,11 +90,19 @@ def _contacts(i0, i1, cross, x, v, w, P, start, index, springs, touch, f, t, pai
     md = 0.0
     nb = 0
     ns = 0
-    for i in range(i0, i1):
-        for q in range(start[i], start[i + 1]):
+    for r in range(xq.shape[0] if cross else i1 - i0):
+        if cross:
+            i = xi[r]
+            q0 = xq[r]
+            q1 = q0 + 1
+        else:
+            i = i0 + r
+            q0 = start[i]
+            q1 = start[i + 1]
+        for q in range(q0, q1):
             j = index[q]
-            if (j >= i1) != cross:
-                if not cross and touch[q]:  # a cross record, evaluated in phase 1
+            if not cross and j >= i1:
+                if touch[q]:  # a cross record, evaluated in phase 1
                     order[ns] = -q - 1
                     ci[B + ns] = i
                     ns += 1
@@ -155,7 +163,7 @@ def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
     order of (i, q). Every grain's sum is then in the one-thread order, so results are
     bit-identical for any number of threads.
     """
-    bounds, rstart, rindex, pair = chunks
+    bounds, rstart, rindex, pair, cstart, xi, xq = chunks
     n_chunks = bounds.shape[0] - 1
     drag = P[DRAG]
     m = P[MASS]
@@ -163,8 +171,10 @@ def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
     maxdelta = np.zeros(n_chunks)
     if n_chunks > 1:
         for k in prange(n_chunks):
-            maxdelta[k] = _contacts(bounds[k], bounds[k + 1], True, x, v, w, P, start, index,
-                                    springs, touch, f, t, pair)
+            c0 = cstart[k]
+            c1 = cstart[k + 1]
+            maxdelta[k] = _contacts(bounds[k], bounds[k + 1], True, xi[c0:c1], xq[c0:c1], x, v,
+                                    w, P, start, index, springs, touch, f, t, pair)
     for k in prange(n_chunks):
         for g in range(bounds[k], bounds[k + 1]):
             for d in range(3):
@@ -176,8 +186,8 @@ def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
                     for d in range(3):
                         f[g, d] -= pair[q, OUT_F + d]
                         t[g, d] += pair[q, OUT_TJ + d]
-        md = _contacts(bounds[k], bounds[k + 1], False, x, v, w, P, start, index, springs,
-                       touch, f, t, pair)
+        md = _contacts(bounds[k], bounds[k + 1], False, xi[:0], xq[:0], x, v, w, P, start,
+                       index, springs, touch, f, t, pair)
         maxdelta[k] = max(maxdelta[k], md)
     return maxdelta.max()
 
@@ -330,10 +340,10 @@ class Simulation:
         # one chunk for one thread (no cross entries); else a few per thread, for balance
         n_chunks = 1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads
         bounds = np.linspace(0, self.n, n_chunks + 1).astype(np.int64)
-        rstart, rindex = cross_entries(start, index, bounds)
+        rstart, rindex, cstart, xi, xq = cross_entries(start, index, bounds)
         # records of cross entries only (np.zeros pages untouched elsewhere cost no memory)
         pair = np.zeros((len(index) if n_chunks > 1 else 0, N_PAIR))
-        self.chunks = (bounds, rstart, rindex, pair)
+        self.chunks = (bounds, rstart, rindex, pair, cstart, xi, xq)
         self.touch = np.zeros(len(index), dtype=np.uint8)
         self.travel = np.zeros(1)
         self.rebuilds += 1

@@ -137,8 +137,9 @@ def build_neighbors(x, cutoff):
 @njit(cache=True)
 def cross_entries(start, index, bounds):
     """The cross entries of grains split into chunks (bounds[k]..bounds[k+1]): those whose j lies
-    in a later chunk than i. For each grain j, its cross entries q in ascending q (so ascending
-    i), as CSR (rstart[N+1], rindex)."""
+    in a later chunk than i. Returns, for each grain j, its cross entries q in ascending q (so
+    ascending i), as CSR (rstart[N+1], rindex); and all of them in ascending q, entry xq[e] of
+    grain xi[e], chunk k's from cstart[k] to cstart[k + 1]."""
     n = start.shape[0] - 1
     chunk_end = np.empty(n, dtype=np.int64)
     for k in range(bounds.shape[0] - 1):
@@ -158,7 +159,10 @@ def cross_entries(start, index, bounds):
             if j >= chunk_end[i]:
                 rindex[fill[j]] = q
                 fill[j] += 1
-    return rstart, rindex
+    xq = np.sort(rindex)
+    xi = np.searchsorted(start, xq, side="right") - 1
+    cstart = np.searchsorted(xi, bounds)
+    return rstart, rindex, cstart, xi, xq
 
 
 def spatial_order(x, cell):

@@ -181,11 +181,15 @@ def test_neighbour_list_matches_brute_force_over_any_spread(silica, crowded):
     bounds = np.array([0, 300, 301, 800])
     chunk = np.searchsorted(bounds, np.arange(len(x)), side="right") - 1
     row = np.repeat(np.arange(len(x)), np.diff(start))
-    rstart, rindex = cross_entries(start, index, bounds)
+    rstart, rindex, cstart, xi, xq = cross_entries(start, index, bounds)
     for b in range(len(x)):
         expected = np.nonzero((index == b) & (chunk[row] < chunk[b]))[0]
         assert np.array_equal(rindex[rstart[b]:rstart[b + 1]], expected)
     assert rstart[-1] > 0
+    cross = np.nonzero(chunk[index] > chunk[row])[0]   # the same entries, by chunk of i
+    assert np.array_equal(xq, cross) and np.array_equal(xi, row[cross])
+    for k in range(3):
+        assert np.all(chunk[xi[cstart[k]:cstart[k + 1]]] == k)
 
 
 def test_collision_conserves_momentum_and_breaks_contacts(silica):
@@ -234,7 +238,7 @@ def test_same_inputs_same_result_any_thread_count(silica):
     assert_same_state(a, b)
     assert_same_state(a, c)
     x, v = two_cluster_collision(silica, k=4, velocity=8.0)
-    _, rstart, rindex, _ = (d := Simulation(silica, x, v, threads=2)).chunks
+    _, rstart, rindex, *_ = (d := Simulation(silica, x, v, threads=2)).chunks
     assert d.touch[rindex].sum() > 10   # contacts between chunks go through their records
 
 
