@@ -75,6 +75,15 @@ def collision_state(n_grains: int, seed: int = 1, material: Material | None = No
     return x.copy(), v.copy()
 
 
+def _arrays(values):
+    """The numpy arrays among values, those inside tuples included (Simulation.chunks)."""
+    for a in values:
+        if isinstance(a, np.ndarray):
+            yield a
+        elif isinstance(a, tuple):
+            yield from _arrays(a)
+
+
 def _stats(seconds, work):
     rates = [work / s for s in seconds]
     return statistics.median(rates), min(rates), max(rates)
@@ -208,7 +217,7 @@ def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -
         sim.run(steps)
         seconds.append(time.perf_counter() - t0)
     rss1 = _rss_bytes()
-    arrays = sum(a.nbytes for a in vars(sim).values() if isinstance(a, np.ndarray))
+    arrays = sum(a.nbytes for a in _arrays(vars(sim).values()))
     med, lo, hi = _stats(seconds, n * steps)
     out = {
         "grains": n, "steps": steps, "repeats": repeats, "threads": int(threads),

@@ -88,8 +88,8 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f
     order = np.empty(B, dtype=np.int64)
     two_r2 = (2.0 * P[R]) ** 2
     md = 0.0
-    nb = 0
-    ns = 0
+    nb = np.int64(0)  # (a plain 0 would be typed as a literal at the last flush: a 2nd compile)
+    ns = np.int64(0)
     for r in range(xq.shape[0] if cross else i1 - i0):
         if cross:
             i = xi[r]
@@ -106,46 +106,41 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f
                     order[ns] = -q - 1
                     ci[B + ns] = i
                     ns += 1
-                    if ns == B:
-                        md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P,
-                                            springs, f, t, pair))
-                        nb = 0
-                        ns = 0
-                continue
-            dx = x[j, 0] - x[i, 0]
-            dy = x[j, 1] - x[i, 1]
-            dz = x[j, 2] - x[i, 2]
-            L2 = dx * dx + dy * dy + dz * dz
-            if L2 < two_r2 and L2 > 0.0:
-                touch[q] = 1
-                inb[(IN_D + 0) * B + nb] = dx
-                inb[(IN_D + 1) * B + nb] = dy
-                inb[(IN_D + 2) * B + nb] = dz
-                inb[IN_L2 * B + nb] = L2
-                for d in range(3):
-                    inb[(IN_VR + d) * B + nb] = v[j, d] - v[i, d]
-                    inb[(IN_WI + d) * B + nb] = w[i, d]
-                    inb[(IN_WJ + d) * B + nb] = w[j, d]
-                for k in range(N_SPRING):
-                    inb[(IN_S + k) * B + nb] = springs[q, k]
-                cq[nb] = q
-                ci[nb] = i
-                cj[nb] = j
-                order[ns] = nb
-                nb += 1
-                ns += 1
-                if ns == B:
-                    md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P,
-                                        springs, f, t, pair))
-                    nb = 0
-                    ns = 0
             else:
-                touch[q] = 0
-                if L2 == 0.0:
-                    md = 2.0 * P[R]  # coincident grains: an overlap beyond any bound
-                else:
+                dx = x[j, 0] - x[i, 0]
+                dy = x[j, 1] - x[i, 1]
+                dz = x[j, 2] - x[i, 2]
+                L2 = dx * dx + dy * dy + dz * dz
+                if L2 < two_r2 and L2 > 0.0:
+                    touch[q] = 1
+                    inb[(IN_D + 0) * B + nb] = dx
+                    inb[(IN_D + 1) * B + nb] = dy
+                    inb[(IN_D + 2) * B + nb] = dz
+                    inb[IN_L2 * B + nb] = L2
+                    for d in range(3):
+                        inb[(IN_VR + d) * B + nb] = v[j, d] - v[i, d]
+                        inb[(IN_WI + d) * B + nb] = w[i, d]
+                        inb[(IN_WJ + d) * B + nb] = w[j, d]
                     for k in range(N_SPRING):
-                        springs[q, k] = 0.0  # contact lost (L >= 2r): history discarded
+                        inb[(IN_S + k) * B + nb] = springs[q, k]
+                    cq[nb] = q
+                    ci[nb] = i
+                    cj[nb] = j
+                    order[ns] = nb
+                    nb += 1
+                    ns += 1
+                else:
+                    touch[q] = 0
+                    if L2 == 0.0:
+                        md = 2.0 * P[R]  # coincident grains: an overlap beyond any bound
+                    else:
+                        for k in range(N_SPRING):
+                            springs[q, k] = 0.0  # contact lost (L >= 2r): history discarded
+            if ns == B:
+                md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f,
+                                    t, pair))
+                nb = 0
+                ns = 0
     if ns > 0:
         md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t,
                             pair))
@@ -173,8 +168,10 @@ def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
         for k in prange(n_chunks):
             c0 = cstart[k]
             c1 = cstart[k + 1]
-            maxdelta[k] = _contacts(bounds[k], bounds[k + 1], True, xi[c0:c1], xq[c0:c1], x, v,
-                                    w, P, start, index, springs, touch, f, t, pair)
+            # cross = (k >= 0), not the constant True: numba would compile a second, constant-
+            # folded _contacts for each literal (compile time counts for every user)
+            maxdelta[k] = _contacts(bounds[k], bounds[k + 1], k >= 0, xi[c0:c1], xq[c0:c1], x,
+                                    v, w, P, start, index, springs, touch, f, t, pair)
     for k in prange(n_chunks):
         for g in range(bounds[k], bounds[k + 1]):
             for d in range(3):
@@ -186,7 +183,7 @@ def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
                     for d in range(3):
                         f[g, d] -= pair[q, OUT_F + d]
                         t[g, d] += pair[q, OUT_TJ + d]
-        md = _contacts(bounds[k], bounds[k + 1], False, xi[:0], xq[:0], x, v, w, P, start,
+        md = _contacts(bounds[k], bounds[k + 1], k < 0, xi[:0], xq[:0], x, v, w, P, start,
                        index, springs, touch, f, t, pair)
         maxdelta[k] = max(maxdelta[k], md)
     return maxdelta.max()
@@ -203,7 +200,8 @@ def _kick(v, w, f, t, hm, hi):
 @njit(cache=True, parallel=True)
 def _kick_drift(x, v, w, f, t, hm, hi, dt, kicks):
     """`kicks` half kicks (1, or 2 = the end of one step and the start of the next, fused into
-    one pass with the same arithmetic), then the drift; returns the largest |v|² drifted with."""
+    one pass with the same arithmetic), then the drift; returns the largest |v|² drifted with.
+    (kicks comes as np.int64: a literal 1 or 2 would compile two copies.)"""
     v2max = 0.0
     for i in prange(x.shape[0]):
         v2 = 0.0
@@ -233,7 +231,7 @@ def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, travel, half
     done = 0
     maxdelta = 0.0
     if not mid_step:
-        travel[0] += np.sqrt(_kick_drift(x, v, w, f, t, hm, hi, dt, 1)) * dt
+        travel[0] += np.sqrt(_kick_drift(x, v, w, f, t, hm, hi, dt, np.int64(1))) * dt
         if travel[0] > half_skin:
             return done, NEED_REBUILD, maxdelta
     while True:
@@ -247,7 +245,7 @@ def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, travel, half
         if done >= nsteps:
             _kick(v, w, f, t, hm, hi)
             return done, OK, maxdelta
-        travel[0] += np.sqrt(_kick_drift(x, v, w, f, t, hm, hi, dt, 2)) * dt
+        travel[0] += np.sqrt(_kick_drift(x, v, w, f, t, hm, hi, dt, np.int64(2))) * dt
         if travel[0] > half_skin:
             return done, NEED_REBUILD, maxdelta
 

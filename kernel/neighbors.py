@@ -159,9 +159,19 @@ def cross_entries(start, index, bounds):
             if j >= chunk_end[i]:
                 rindex[fill[j]] = q
                 fill[j] += 1
-    xq = np.sort(rindex)
-    xi = np.searchsorted(start, xq, side="right") - 1
-    cstart = np.searchsorted(xi, bounds)
+    xq = np.empty(rstart[n], dtype=np.int64)
+    xi = np.empty(rstart[n], dtype=np.int64)
+    cstart = np.zeros(bounds.shape[0], dtype=np.int64)
+    e = 0
+    for k in range(bounds.shape[0] - 1):
+        cstart[k] = e
+        for i in range(bounds[k], bounds[k + 1]):
+            for q in range(start[i], start[i + 1]):
+                if index[q] >= chunk_end[i]:
+                    xq[e] = q
+                    xi[e] = i
+                    e += 1
+    cstart[-1] = e
     return rstart, rindex, cstart, xi, xq
 
 
