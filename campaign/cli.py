@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import statistics
 import sys
 from enum import Enum
 from pathlib import Path
@@ -507,7 +508,10 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
             f"{res['grain_steps_per_s']:.3g} grain-steps/s (min {res['grain_steps_per_s_min']:.3g}, "
             f"max {res['grain_steps_per_s_max']:.3g})")
     if peer:
-        text += f"\nLAMMPS: {res['peer_grain_steps_per_s']:.3g} grain-steps/s; ratio {res['ratio']:.2f}"
+        rr = sorted(res["ratio_per_repeat"])
+        text += (f"\nLAMMPS: {res['peer_grain_steps_per_s']:.3g} grain-steps/s; ratio {res['ratio']:.2f}"
+                 f" (per alternating repeat: median {statistics.median(rr):.2f}, "
+                 f"min {rr[0]:.2f}, max {rr[-1]:.2f})")
     _emit(res, as_json, text)
 
 

@@ -11,11 +11,12 @@ the same types: numba compilation, or loading the on-disk cache. Then the 2N-gra
 built and stepped once (set-up, untimed), and `repeats` consecutive calls `sim.run(steps)` on the
 SAME simulation (continuing in time) are timed with perf_counter. grain-steps/s = 2N·steps/s,
 reported as median (headline), min and max over the repeats. Resident memory: VmRSS before the
-big Simulation is built (after compilation) and after the runs; the increase over 2N.
+big Simulation is built (after compilation) and after its first timed run; the increase over 2N.
 
 peer="lammps" runs the same positions and velocities in LAMMPS (PyPI wheel, serial, one thread)
-in the same process, after our runs: one untimed `run 1`, then `repeats` × `run steps pre no
-post no` timed the same way.
+in the same process, set up after our first timed run (one untimed `run 1`); then each of our
+repeats is followed by one `run steps pre no post no`, timed the same way. Alternating puts
+both codes in the same swings of machine speed; `ratio_per_repeat` holds ours/LAMMPS per pair.
 """
 from __future__ import annotations
 
@@ -147,33 +148,46 @@ LAMMPS_PAIR = ("pair_coeff * * dmt 54.0e9 1.51106e16 0.17 0.025 damping viscoela
                "twisting marshall")
 
 
-def _lammps_run(x, v, m: Material, steps: int, repeats: int):
-    lmp = _load_lammps()
-    try:
-        with tempfile.TemporaryDirectory(prefix="dustcollide-bench-") as tmp:
-            data = os.path.join(tmp, "grains.data")
-            _write_data(data, x, v, m)
-            for cmd in ["units si", "atom_style sphere", "atom_modify map array",
-                        "boundary s s s", "comm_modify vel yes", f"read_data {data}",
-                        "pair_style granular", LAMMPS_PAIR, "fix 1 all nve/sphere",
-                        f"timestep {DT:g}", f"neighbor {SKIN:g} bin",
-                        "neigh_modify delay 0 every 1 check yes", "thermo 0"]:
-                lmp.command(cmd)
-        rss0 = _rss_bytes()
-        lmp.command("run 1")  # set-up and first step, untimed
-        seconds = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            lmp.command(f"run {steps} pre no post no")
-            seconds.append(time.perf_counter() - t0)
-        rss1 = _rss_bytes()
-        nlocal = lmp.extract_global("nlocal")
-        vv = np.array(lmp.numpy.extract_atom("v")[:nlocal])
-        ww = np.array(lmp.numpy.extract_atom("omega")[:nlocal])
-        ke = 0.5 * m.mass * (vv**2).sum() + 0.5 * m.moment_of_inertia * (ww**2).sum()
-        return seconds, rss1 - rss0, float(ke), int(nlocal)
-    finally:
-        lmp.close()
+class _LammpsPeer:
+    """The benchmark system in LAMMPS, set up and stepped once (untimed); `run(steps)` times
+    `run steps pre no post no`, so bench can alternate it with our runs."""
+
+    def __init__(self, x, v, m: Material):
+        self.m = m
+        self.lmp = _load_lammps()
+        try:
+            with tempfile.TemporaryDirectory(prefix="dustcollide-bench-") as tmp:
+                data = os.path.join(tmp, "grains.data")
+                _write_data(data, x, v, m)
+                for cmd in ["units si", "atom_style sphere", "atom_modify map array",
+                            "boundary s s s", "comm_modify vel yes", f"read_data {data}",
+                            "pair_style granular", LAMMPS_PAIR, "fix 1 all nve/sphere",
+                            f"timestep {DT:g}", f"neighbor {SKIN:g} bin",
+                            "neigh_modify delay 0 every 1 check yes", "thermo 0"]:
+                    self.lmp.command(cmd)
+            self.rss0 = _rss_bytes()
+            self.lmp.command("run 1")  # set-up and first step, untimed
+        except Exception:
+            self.lmp.close()
+            raise
+
+    def run(self, steps: int) -> float:
+        t0 = time.perf_counter()
+        self.lmp.command(f"run {steps} pre no post no")
+        return time.perf_counter() - t0
+
+    def finish(self):
+        """(resident bytes added since before its set-up, kinetic energy, atoms); closes it."""
+        try:
+            rss = _rss_bytes() - self.rss0
+            nlocal = self.lmp.extract_global("nlocal")
+            vv = np.array(self.lmp.numpy.extract_atom("v")[:nlocal])
+            ww = np.array(self.lmp.numpy.extract_atom("omega")[:nlocal])
+            m = self.m
+            ke = 0.5 * m.mass * (vv**2).sum() + 0.5 * m.moment_of_inertia * (ww**2).sum()
+            return rss, float(ke), int(nlocal)
+        finally:
+            self.lmp.close()
 
 
 def _warm_up(m: Material, threads: int) -> float:
@@ -211,12 +225,22 @@ def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -
     sim = Simulation(m, x, v, dt=DT, skin=SKIN, threads=threads)
     sim.run(1)
     setup_s = time.perf_counter() - t0
-    seconds = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        sim.run(steps)
-        seconds.append(time.perf_counter() - t0)
-    rss1 = _rss_bytes()
+    seconds, pseconds, peer_ = [], [], None
+    try:
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            sim.run(steps)
+            seconds.append(time.perf_counter() - t0)
+            if r == 0:
+                rss1 = _rss_bytes()  # ours alone (LAMMPS is set up after it)
+                if peer == "lammps":
+                    peer_ = _LammpsPeer(x, v, m)
+            if peer_ is not None:  # alternate, so that both see the same swings of machine speed
+                pseconds.append(peer_.run(steps))
+    except BaseException:
+        if peer_ is not None:
+            peer_.lmp.close()
+        raise
     arrays = sum(a.nbytes for a in _arrays(vars(sim).values()))
     med, lo, hi = _stats(seconds, n * steps)
     out = {
@@ -232,14 +256,15 @@ def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -
         "compile_s": compile_s, "setup_s": setup_s,
     }
     del sim
-    if peer == "lammps":
-        pseconds, prss, pke, pn = _lammps_run(x, v, m, steps, repeats)
+    if peer_ is not None:
+        prss, pke, pn = peer_.finish()
         if pn != n:
             raise RuntimeError(f"bench peer 'lammps': holds {pn} atoms after the runs, expected {n} "
                                "(atoms lost)")
         pmed, plo, phi = _stats(pseconds, n * steps)
         out.update({"peer": "lammps", "peer_grain_steps_per_s": pmed, "peer_min": plo,
                     "peer_max": phi, "peer_seconds": pseconds, "ratio": med / pmed,
+                    "ratio_per_repeat": [p / o for o, p in zip(seconds, pseconds)],
                     "peer_kinetic_energy": pke,
                     "peer_rss_bytes_per_grain_during_run": prss / n})
     return out

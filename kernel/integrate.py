@@ -25,7 +25,7 @@ from kernel.neighbors import build_neighbors, cross_entries, transfer_springs
 
 N_SPRING = 7  # ξ_s[3], ξ_r[3], φ
 N_PAIR = 9    # force on i[3], torque on i[3], torque on j[3]
-CHUNKS_PER_THREAD = 2
+CHUNKS_PER_THREAD = 2  # with threads: chunks per thread (balance against the ~2 % cross pairs)
 
 # status codes returned by the stepping loop
 OK, NEED_REBUILD, OVERLAP_TOO_LARGE = 0, 1, 2
