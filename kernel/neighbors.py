@@ -153,21 +153,18 @@ def cross_entries(start, index, bounds):
         rstart[g + 1] += rstart[g]
     fill = rstart[:-1].copy()
     rindex = np.empty(rstart[n], dtype=np.int64)
-    for i in range(n):
-        for q in range(start[i], start[i + 1]):
-            j = index[q]
-            if j >= chunk_end[i]:
-                rindex[fill[j]] = q
-                fill[j] += 1
     xq = np.empty(rstart[n], dtype=np.int64)
     xi = np.empty(rstart[n], dtype=np.int64)
     cstart = np.zeros(bounds.shape[0], dtype=np.int64)
     e = 0
-    for k in range(bounds.shape[0] - 1):
+    for k in range(bounds.shape[0] - 1):  # chunks are consecutive ranges of i
         cstart[k] = e
         for i in range(bounds[k], bounds[k + 1]):
             for q in range(start[i], start[i + 1]):
-                if index[q] >= chunk_end[i]:
+                j = index[q]
+                if j >= chunk_end[i]:
+                    rindex[fill[j]] = q
+                    fill[j] += 1
                     xq[e] = q
                     xi[e] = i
                     e += 1
