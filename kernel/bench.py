@@ -168,8 +168,11 @@ class _LammpsPeer:
             self.rss0 = _rss_bytes()
             self.lmp.command("run 1")  # set-up and first step, untimed
         except Exception:
-            self.lmp.close()
+            self.close()
             raise
+
+    def close(self) -> None:
+        self.lmp.close()
 
     def run(self, steps: int) -> float:
         t0 = time.perf_counter()
@@ -187,7 +190,7 @@ class _LammpsPeer:
             ke = 0.5 * m.mass * (vv**2).sum() + 0.5 * m.moment_of_inertia * (ww**2).sum()
             return rss, float(ke), int(nlocal)
         finally:
-            self.lmp.close()
+            self.close()
 
 
 def _warm_up(m: Material, threads: int) -> float:
@@ -239,7 +242,7 @@ def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -
                 pseconds.append(peer_.run(steps))
     except BaseException:
         if peer_ is not None:
-            peer_.lmp.close()
+            peer_.close()
         raise
     arrays = sum(a.nbytes for a in _arrays(vars(sim).values()))
     med, lo, hi = _stats(seconds, n * steps)
