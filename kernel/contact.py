@@ -172,14 +172,16 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
 # rows of the contact block's input (d = x_j − x_i, |d|², v_j − v_i, ω_i, ω_j, springs) and
 # output (force on i, torque on i, torque on j, overlap, springs after)
 BLOCK = 256  # contacts per block: its buffers stay in L1/L2
+STRIDE = BLOCK + 8  # distance between rows: not a power of 2, so that a column's 37 rows fall in
+                    # different cache sets (2 KB strides put them all in 2 sets of the L1)
 IN_D, IN_L2, IN_VR, IN_WI, IN_WJ, IN_S, N_IN = 0, 3, 4, 7, 10, 13, 20
 OUT_F, OUT_TI, OUT_TJ, OUT_DELTA, OUT_S, N_OUT = 0, 3, 6, 9, 10, 17
 
 
 @njit(cache=True, error_model="numpy")
 def contact_block(inb, outb, n, P):
-    """Contacts 0..n-1 (n <= BLOCK) of a block: contact c's input k is inb[k * BLOCK + c]
-    (N_IN rows), its output k goes to outb[k * BLOCK + c] (N_OUT rows).
+    """Contacts 0..n-1 (n <= BLOCK) of a block: contact c's input k is inb[k * STRIDE + c]
+    (N_IN rows), its output k goes to outb[k * STRIDE + c] (N_OUT rows).
 
     Columns are independent, so LLVM evaluates 4 contacts at once in SIMD registers; the
     arithmetic is that of one contact_forces call per column, bit for bit. The row stride is a
@@ -188,7 +190,7 @@ def contact_block(inb, outb, n, P):
     # the parameters as a tuple: constants in registers, which the stores to outb cannot alias
     p = (P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
          P[14], P[15])
-    B = BLOCK
+    B = STRIDE
     for c in range(n):
         res = contact_forces(inb[c], inb[B + c], inb[2 * B + c], np.sqrt(inb[3 * B + c]),
                              inb[4 * B + c], inb[5 * B + c], inb[6 * B + c],

@@ -17,7 +17,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from kernel.contact import (BLOCK, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S, IN_VR, IN_WI,
+from kernel.contact import (BLOCK, STRIDE, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S, IN_VR, IN_WI,
                             IN_WJ, INERTIA, KN, KR, KS, KT, MASS, N_IN, N_OUT, OUT_DELTA, OUT_F,
                             OUT_S, OUT_TI, OUT_TJ, R, contact_block, pack_parameters)
 from kernel.files import atomic_file
@@ -39,15 +39,16 @@ def _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t, pair):
     entry q = −order[e] − 1, added onto its grain i. Returns the largest overlap."""
     contact_block(inb, outb, nb, P)
     B = BLOCK
+    S = STRIDE
     md = 0.0
     for c in range(nb):
         for k in range(N_SPRING):
-            springs[cq[c], k] = outb[(OUT_S + k) * B + c]
-        if outb[OUT_DELTA * B + c] > md:
-            md = outb[OUT_DELTA * B + c]
+            springs[cq[c], k] = outb[(OUT_S + k) * S + c]
+        if outb[OUT_DELTA * S + c] > md:
+            md = outb[OUT_DELTA * S + c]
         if cross:
             for k in range(N_PAIR):
-                pair[cq[c], k] = outb[k * B + c]
+                pair[cq[c], k] = outb[k * S + c]
     if not cross:
         for e in range(ns):
             c = order[e]
@@ -55,10 +56,10 @@ def _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t, pair):
                 i = ci[c]
                 j = cj[c]
                 for d in range(3):
-                    f[i, d] += outb[(OUT_F + d) * B + c]
-                    f[j, d] -= outb[(OUT_F + d) * B + c]
-                    t[i, d] += outb[(OUT_TI + d) * B + c]
-                    t[j, d] += outb[(OUT_TJ + d) * B + c]
+                    f[i, d] += outb[(OUT_F + d) * S + c]
+                    f[j, d] -= outb[(OUT_F + d) * S + c]
+                    t[i, d] += outb[(OUT_TI + d) * S + c]
+                    t[j, d] += outb[(OUT_TJ + d) * S + c]
             else:
                 q = -c - 1
                 i = ci[B + e]
@@ -80,8 +81,9 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f
     order, so that every grain's sum has the one-thread order.
     """
     B = BLOCK
-    inb = np.empty(N_IN * B)
-    outb = np.empty(N_OUT * B)
+    S = STRIDE
+    inb = np.empty(N_IN * S)
+    outb = np.empty(N_OUT * S)
     cq = np.empty(B, dtype=np.int64)
     ci = np.empty(2 * B, dtype=np.int64)  # grain i of a column; [B + e]: of a queued record
     cj = np.empty(B, dtype=np.int64)
@@ -113,16 +115,16 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f
                 L2 = dx * dx + dy * dy + dz * dz
                 if L2 < two_r2 and L2 > 0.0:
                     touch[q] = 1
-                    inb[(IN_D + 0) * B + nb] = dx
-                    inb[(IN_D + 1) * B + nb] = dy
-                    inb[(IN_D + 2) * B + nb] = dz
-                    inb[IN_L2 * B + nb] = L2
+                    inb[(IN_D + 0) * S + nb] = dx
+                    inb[(IN_D + 1) * S + nb] = dy
+                    inb[(IN_D + 2) * S + nb] = dz
+                    inb[IN_L2 * S + nb] = L2
                     for d in range(3):
-                        inb[(IN_VR + d) * B + nb] = v[j, d] - v[i, d]
-                        inb[(IN_WI + d) * B + nb] = w[i, d]
-                        inb[(IN_WJ + d) * B + nb] = w[j, d]
+                        inb[(IN_VR + d) * S + nb] = v[j, d] - v[i, d]
+                        inb[(IN_WI + d) * S + nb] = w[i, d]
+                        inb[(IN_WJ + d) * S + nb] = w[j, d]
                     for k in range(N_SPRING):
-                        inb[(IN_S + k) * B + nb] = springs[q, k]
+                        inb[(IN_S + k) * S + nb] = springs[q, k]
                     cq[nb] = q
                     ci[nb] = i
                     cj[nb] = j
