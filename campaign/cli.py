@@ -494,9 +494,12 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
         res = bench_through_collision(n_grains=grains, velocity=velocity, duration=duration,
                                       segments=segments, threads=threads)
         lines = [f"{res['grains']} grains at {velocity:g} m/s for {res['duration_s'] * 1e6:.1f} us, "
-                 f"{res['threads']} thread(s): flatness (min/max rate) {res['flatness']:.2f}"]
+                 f"{res['threads']} thread(s): flatness (min/max rate) {res['flatness']:.2f}, "
+                 f"normalised by the reference runs {res['normalised_flatness']:.2f}"]
         lines += [f"  t = {r['time_s'] * 1e6:7.1f} us  {r['grain_steps_per_s']:.3g} grain-steps/s  "
-                  f"{r['contacts']:6d} contacts  spread {r['spread_m'] * 1e3:.3f} mm"
+                  f"(reference {r['reference_grain_steps_per_s']:.3g}, ratio "
+                  f"{r['normalised_rate']:.3f})  {r['contacts']:6d} contacts  "
+                  f"spread {r['spread_m'] * 1e3:.3f} mm"
                   for r in res["segments"]]
         _emit(res, as_json, "\n".join(lines))
         return

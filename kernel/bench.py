@@ -274,14 +274,23 @@ def bench(n_grains=20000, steps=2000, threads=1, peer=None, repeats=3, seed=1) -
 
 
 def bench_through_collision(n_grains=300, velocity=15.0, duration=100e-6, segments=10, threads=1,
-                            seed=1) -> dict:
+                            seed=1, interleave=10) -> dict:
     """Throughput over a whole collision, segment by segment, from first contact until the
     fragments have spread (the neighbour search must stay O(N) however far grains fly).
 
     The benchmark collision at `velocity`, run for `duration` simulated seconds in `segments`
     equal parts, each timed; per segment: grain-steps/s, touching contacts, and the spread
     (the largest distance of a grain from the centre of mass). flatness = min/max rate.
+
+    Each segment runs in `interleave` parts, and just before each part a reference run repeats
+    as many steps from the state at first contact (a fresh copy each time: the same work every
+    time), so that the reference follows only the machine's speed, which swings by ±30 %
+    within seconds on a shared VM. normalised_rate = segment rate / reference rate over the
+    same parts; normalised_flatness = min/max of it: the change of the work's cost with the
+    machine's swings taken out.
     """
+    import copy
+
     from kernel.integrate import Simulation
 
     n_grains, segments = int(n_grains), int(segments)
@@ -294,20 +303,34 @@ def bench_through_collision(n_grains=300, velocity=15.0, duration=100e-6, segmen
     compile_s = _warm_up(m, threads)
     sim = Simulation(m, x, v, dt=DT, skin=SKIN, threads=threads)
     sim.run(1)
+    first_contact = copy.deepcopy(sim)
     steps = max(1, int(round(duration / DT / segments)))
+    n_parts = max(1, min(int(interleave), steps))
+    parts = np.diff(np.linspace(0, steps, n_parts + 1).round()).astype(int)
     rows = []
     for _ in range(segments):
         r0 = sim.rebuilds
-        t0 = time.perf_counter()
-        sim.run(steps)
-        sec = time.perf_counter() - t0
+        sec = ref_sec = 0.0
+        for k in parts:
+            ref = copy.deepcopy(first_contact)
+            t0 = time.perf_counter()
+            ref.run(k)
+            ref_sec += time.perf_counter() - t0
+            del ref
+            t0 = time.perf_counter()
+            sim.run(k)
+            sec += time.perf_counter() - t0
+        rate, ref_rate = n * steps / sec, n * steps / ref_sec
         spread = float(np.sqrt(((sim.x - sim.x.mean(axis=0)) ** 2).sum(axis=1).max()))
-        rows.append({"time_s": sim.time, "grain_steps_per_s": n * steps / sec,
+        rows.append({"time_s": sim.time, "grain_steps_per_s": rate,
+                     "reference_grain_steps_per_s": ref_rate, "normalised_rate": rate / ref_rate,
                      "contacts": int(sim.touch.sum()), "rebuilds": sim.rebuilds - r0,
                      "spread_m": spread})
     rates = [r["grain_steps_per_s"] for r in rows]
+    norm = [r["normalised_rate"] for r in rows]
     return {"grains": n, "velocity": float(velocity), "duration_s": steps * segments * DT,
             "threads": int(threads), "steps_per_segment": steps, "segments": rows,
             "compile_s": compile_s,
             "grain_steps_per_s": statistics.median(rates), "grain_steps_per_s_min": min(rates),
-            "grain_steps_per_s_max": max(rates), "flatness": min(rates) / max(rates)}
+            "grain_steps_per_s_max": max(rates), "flatness": min(rates) / max(rates),
+            "normalised_flatness": min(norm) / max(norm)}

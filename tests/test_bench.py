@@ -18,3 +18,21 @@ def test_through_collision_follows_the_fragments_as_they_spread():
     assert all(r["grain_steps_per_s"] > 0 for r in rows)
     assert res["flatness"] == min(r["grain_steps_per_s"] for r in rows) / max(
         r["grain_steps_per_s"] for r in rows)
+    # each segment is paired with a reference run of the same steps from first contact
+    norm = [r["grain_steps_per_s"] / r["reference_grain_steps_per_s"] for r in rows]
+    assert np.allclose([r["normalised_rate"] for r in rows], norm, rtol=1e-12)
+    assert res["normalised_flatness"] == min(norm) / max(norm)
+
+
+def test_through_collision_reference_runs_leave_the_collision_alone():
+    """The reference runs step copies: the collision itself is the one a plain run gives."""
+    from kernel.bench import DT, SKIN
+    from kernel.integrate import Simulation
+
+    res = bench_through_collision(n_grains=20, velocity=15.0, duration=2e-6, segments=2)
+    x, v = collision_state(20, 1, Material(), 15.0)
+    sim = Simulation(Material(), x, v, dt=DT, skin=SKIN)
+    sim.run(1 + res["steps_per_segment"] * 2)
+    spread = float(np.sqrt(((sim.x - sim.x.mean(axis=0)) ** 2).sum(axis=1).max()))
+    assert res["segments"][-1]["spread_m"] == spread
+    assert res["segments"][-1]["contacts"] == int(sim.touch.sum())
