@@ -20,6 +20,7 @@ both codes in the same swings of machine speed; `ratio_per_repeat` holds ours/LA
 """
 from __future__ import annotations
 
+import copy
 import ctypes
 import glob
 import os
@@ -289,8 +290,6 @@ def bench_through_collision(n_grains=300, velocity=15.0, duration=100e-6, segmen
     same parts; normalised_flatness = min/max of it: the change of the work's cost with the
     machine's swings taken out.
     """
-    import copy
-
     from kernel.integrate import Simulation
 
     n_grains, segments = int(n_grains), int(segments)
