@@ -190,18 +190,18 @@ def contact_block(inb, outb, n, P):
     # the parameters as a tuple: constants in registers, which the stores to outb cannot alias
     p = (P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
          P[14], P[15])
-    B = STRIDE
+    S = STRIDE
     for c in range(n):
-        res = contact_forces(inb[c], inb[B + c], inb[2 * B + c], np.sqrt(inb[3 * B + c]),
-                             inb[4 * B + c], inb[5 * B + c], inb[6 * B + c],
-                             inb[7 * B + c], inb[8 * B + c], inb[9 * B + c],
-                             inb[10 * B + c], inb[11 * B + c], inb[12 * B + c],
-                             inb[13 * B + c], inb[14 * B + c], inb[15 * B + c], inb[16 * B + c],
-                             inb[17 * B + c], inb[18 * B + c], inb[19 * B + c], p)
-        outb[c], outb[B + c], outb[2 * B + c] = res[0], res[1], res[2]
-        outb[3 * B + c], outb[4 * B + c], outb[5 * B + c] = res[3], res[4], res[5]
-        outb[6 * B + c], outb[7 * B + c], outb[8 * B + c] = res[6], res[7], res[8]
-        outb[9 * B + c] = res[9]
-        outb[10 * B + c], outb[11 * B + c], outb[12 * B + c] = res[10], res[11], res[12]
-        outb[13 * B + c], outb[14 * B + c], outb[15 * B + c] = res[13], res[14], res[15]
-        outb[16 * B + c] = res[16]
+        res = contact_forces(inb[c], inb[S + c], inb[2 * S + c], np.sqrt(inb[3 * S + c]),
+                             inb[4 * S + c], inb[5 * S + c], inb[6 * S + c],
+                             inb[7 * S + c], inb[8 * S + c], inb[9 * S + c],
+                             inb[10 * S + c], inb[11 * S + c], inb[12 * S + c],
+                             inb[13 * S + c], inb[14 * S + c], inb[15 * S + c], inb[16 * S + c],
+                             inb[17 * S + c], inb[18 * S + c], inb[19 * S + c], p)
+        outb[c], outb[S + c], outb[2 * S + c] = res[0], res[1], res[2]
+        outb[3 * S + c], outb[4 * S + c], outb[5 * S + c] = res[3], res[4], res[5]
+        outb[6 * S + c], outb[7 * S + c], outb[8 * S + c] = res[6], res[7], res[8]
+        outb[9 * S + c] = res[9]
+        outb[10 * S + c], outb[11 * S + c], outb[12 * S + c] = res[10], res[11], res[12]
+        outb[13 * S + c], outb[14 * S + c], outb[15 * S + c] = res[13], res[14], res[15]
+        outb[16 * S + c] = res[16]

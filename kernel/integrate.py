@@ -17,9 +17,9 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from kernel.contact import (BLOCK, STRIDE, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S, IN_VR, IN_WI,
+from kernel.contact import (BLOCK, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S, IN_VR, IN_WI,
                             IN_WJ, INERTIA, KN, KR, KS, KT, MASS, N_IN, N_OUT, OUT_DELTA, OUT_F,
-                            OUT_S, OUT_TI, OUT_TJ, R, contact_block, pack_parameters)
+                            OUT_S, OUT_TI, OUT_TJ, R, STRIDE, contact_block, pack_parameters)
 from kernel.files import atomic_file
 from kernel.neighbors import build_neighbors, cross_entries, transfer_springs
 
