@@ -70,7 +70,8 @@ def _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t, pair):
 
 
 @njit(cache=True, error_model="numpy")
-def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f, t, pair):
+def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, grain_of, springs, touch, f, t,
+              pair):
     """The contacts of grains i0..i1-1 (as i) in order of (i, q), gathered a block at a time into
     column buffers and evaluated side by side by contact_block. Pairs that do not touch lose
     their history. Returns the largest overlap.
@@ -92,57 +93,56 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f
     md = 0.0
     nb = np.int64(0)  # (a plain 0 would be typed as a literal at the last flush: a 2nd compile)
     ns = np.int64(0)
-    for r in range(xq.shape[0] if cross else i1 - i0):
+    # one flat loop over the entries, not a loop per grain: with 0-4 entries per grain, an inner
+    # loop would mispredict its exit at almost every grain
+    for r in range(xq.shape[0] if cross else start[i1] - start[i0]):
         if cross:
             i = xi[r]
-            q0 = xq[r]
-            q1 = q0 + 1
+            q = xq[r]
         else:
-            i = i0 + r
-            q0 = start[i]
-            q1 = start[i + 1]
-        for q in range(q0, q1):
-            j = index[q]
-            if not cross and j >= i1:
-                if touch[q]:  # a cross record, evaluated in phase 1
-                    order[ns] = -q - 1
-                    ci[B + ns] = i
-                    ns += 1
+            q = start[i0] + r
+            i = grain_of[q]
+        j = index[q]
+        if not cross and j >= i1:
+            if touch[q]:  # a cross record, evaluated in phase 1
+                order[ns] = -q - 1
+                ci[B + ns] = i
+                ns += 1
+        else:
+            dx = x[j, 0] - x[i, 0]
+            dy = x[j, 1] - x[i, 1]
+            dz = x[j, 2] - x[i, 2]
+            L2 = dx * dx + dy * dy + dz * dz
+            if L2 < two_r2 and L2 > 0.0:
+                touch[q] = 1
+                inb[(IN_D + 0) * S + nb] = dx
+                inb[(IN_D + 1) * S + nb] = dy
+                inb[(IN_D + 2) * S + nb] = dz
+                inb[IN_L2 * S + nb] = L2
+                for d in range(3):
+                    inb[(IN_VR + d) * S + nb] = v[j, d] - v[i, d]
+                    inb[(IN_WI + d) * S + nb] = w[i, d]
+                    inb[(IN_WJ + d) * S + nb] = w[j, d]
+                for k in range(N_SPRING):
+                    inb[(IN_S + k) * S + nb] = springs[q, k]
+                cq[nb] = q
+                ci[nb] = i
+                cj[nb] = j
+                order[ns] = nb
+                nb += 1
+                ns += 1
             else:
-                dx = x[j, 0] - x[i, 0]
-                dy = x[j, 1] - x[i, 1]
-                dz = x[j, 2] - x[i, 2]
-                L2 = dx * dx + dy * dy + dz * dz
-                if L2 < two_r2 and L2 > 0.0:
-                    touch[q] = 1
-                    inb[(IN_D + 0) * S + nb] = dx
-                    inb[(IN_D + 1) * S + nb] = dy
-                    inb[(IN_D + 2) * S + nb] = dz
-                    inb[IN_L2 * S + nb] = L2
-                    for d in range(3):
-                        inb[(IN_VR + d) * S + nb] = v[j, d] - v[i, d]
-                        inb[(IN_WI + d) * S + nb] = w[i, d]
-                        inb[(IN_WJ + d) * S + nb] = w[j, d]
-                    for k in range(N_SPRING):
-                        inb[(IN_S + k) * S + nb] = springs[q, k]
-                    cq[nb] = q
-                    ci[nb] = i
-                    cj[nb] = j
-                    order[ns] = nb
-                    nb += 1
-                    ns += 1
+                touch[q] = 0
+                if L2 == 0.0:
+                    md = 2.0 * P[R]  # coincident grains: an overlap beyond any bound
                 else:
-                    touch[q] = 0
-                    if L2 == 0.0:
-                        md = 2.0 * P[R]  # coincident grains: an overlap beyond any bound
-                    else:
-                        for k in range(N_SPRING):
-                            springs[q, k] = 0.0  # contact lost (L >= 2r): history discarded
-            if ns == B:
-                md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f,
-                                    t, pair))
-                nb = 0
-                ns = 0
+                    for k in range(N_SPRING):
+                        springs[q, k] = 0.0  # contact lost (L >= 2r): history discarded
+        if ns == B:
+            md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f,
+                                t, pair))
+            nb = 0
+            ns = 0
     if ns > 0:
         md = max(md, _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t,
                             pair))
@@ -150,7 +150,7 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, springs, touch, f
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
+def compute_forces(x, v, w, P, start, index, grain_of, springs, touch, f, t, chunks):
     """Forces and torques at the current state; returns the largest overlap among contacts.
 
     chunks (Chunks): the grains split into ranges, one or a few per thread. Phase 1 (parallel)
@@ -173,7 +173,8 @@ def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
             # cross = (k >= 0), not the constant True: numba would compile a second, constant-
             # folded _contacts for each literal (compile time counts for every user)
             maxdelta[k] = _contacts(bounds[k], bounds[k + 1], k >= 0, xi[c0:c1], xq[c0:c1], x,
-                                    v, w, P, start, index, springs, touch, f, t, pair)
+                                    v, w, P, start, index, grain_of, springs, touch, f, t,
+                                    pair)
     for k in prange(n_chunks):
         for g in range(bounds[k], bounds[k + 1]):
             for d in range(3):
@@ -186,7 +187,7 @@ def compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks):
                         f[g, d] -= pair[q, OUT_F + d]
                         t[g, d] += pair[q, OUT_TJ + d]
         md = _contacts(bounds[k], bounds[k + 1], k < 0, xi[:0], xq[:0], x, v, w, P, start,
-                       index, springs, touch, f, t, pair)
+                       index, grain_of, springs, touch, f, t, pair)
         maxdelta[k] = max(maxdelta[k], md)
     return maxdelta.max()
 
@@ -218,8 +219,8 @@ def _kick_drift(x, v, w, f, t, hm, hi, dt, kicks):
 
 
 @njit(cache=True, error_model="numpy")
-def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, travel, half_skin, nsteps,
-            mid_step):
+def advance(x, v, w, f, t, P, start, index, grain_of, springs, touch, chunks, travel, half_skin,
+            nsteps, mid_step):
     """Up to nsteps steps. Returns (steps completed, status, largest overlap).
 
     travel[0] bounds how far any grain has moved since the last rebuild: the sum over drifts of
@@ -237,7 +238,7 @@ def advance(x, v, w, f, t, P, start, index, springs, touch, chunks, travel, half
         if travel[0] > half_skin:
             return done, NEED_REBUILD, maxdelta
     while True:
-        md = compute_forces(x, v, w, P, start, index, springs, touch, f, t, chunks)
+        md = compute_forces(x, v, w, P, start, index, grain_of, springs, touch, f, t, chunks)
         if md > maxdelta:
             maxdelta = md
         done += 1
@@ -317,7 +318,7 @@ class Simulation:
     def _set_up_forces(self, f, t) -> None:
         """Forces of the current state into f, t (and which pairs touch), history untouched
         (they update a copy of the springs)."""
-        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index,
+        compute_forces(self.x, self.v, self.w, self.P, self.start, self.index, self.grain_of,
                        self.springs.copy(), self.touch, f, t, self.chunks)
 
     @property
@@ -337,6 +338,7 @@ class Simulation:
         if old is not None:
             transfer_springs(old[0], old[1], old[2], start, index, springs)
         self.start, self.index, self.springs = start, index, springs
+        self.grain_of = np.repeat(np.arange(self.n), np.diff(start))  # grain i of entry q
         # one chunk for one thread (no cross entries); else a few per thread, for balance
         n_chunks = 1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads
         bounds = np.linspace(0, self.n, n_chunks + 1).astype(np.int64)
@@ -354,8 +356,8 @@ class Simulation:
         mid = False
         while remaining > 0 or mid:
             done, status, md = advance(self.x, self.v, self.w, self.f, self.t, self.P,
-                                       self.start, self.index, self.springs, self.touch,
-                                       self.chunks, self.travel, 0.5 * self.skin,
+                                       self.start, self.index, self.grain_of, self.springs,
+                                       self.touch, self.chunks, self.travel, 0.5 * self.skin,
                                        max(remaining, 1), mid)
             self.step += done
             remaining -= done
