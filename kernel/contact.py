@@ -171,7 +171,8 @@ def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
 
 # rows of the contact block's input (d = x_j − x_i, |d|², v_j − v_i, ω_i, ω_j, springs) and
 # output (force on i, torque on i, torque on j, overlap, springs after)
-BLOCK = 256  # contacts per block: its buffers stay in L1/L2
+BLOCK = 256  # contacts per block: its buffers stay in L1/L2; a power of 2 (columns are masked)
+assert BLOCK & (BLOCK - 1) == 0
 STRIDE = BLOCK + 8  # distance between rows: not a power of 2, so that a column's 37 rows fall in
                     # different cache sets (2 KB strides put them all in 2 sets of the L1)
 IN_D, IN_L2, IN_VR, IN_WI, IN_WJ, IN_S, N_IN = 0, 3, 4, 7, 10, 13, 20

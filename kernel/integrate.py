@@ -8,6 +8,10 @@ Forces never depend on the thread count: the grains are split into index ranges 
 every grain's force is summed in the one-thread order of contacts, (i, q) ascending. Pairs
 within a chunk are added onto both grains at once; the few pairs between chunks are evaluated
 first, into records, which each grain then takes in their place in that order (compute_forces).
+
+The hot loops index with uint64 casts of the indices they read from arrays, and with block
+columns masked by BLOCK - 1: numba wraps a negative signed index around, a compare and select on
+every access that LLVM drops only where it can prove the index >= 0 (together 1.18x at N = 20k).
 """
 from __future__ import annotations
 
@@ -15,7 +19,7 @@ import os
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, uint64
 
 from kernel.contact import (BLOCK, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S, IN_VR, IN_WI,
                             IN_WJ, INERTIA, KN, KR, KS, KT, MASS, N_IN, N_OUT, OUT_DELTA, OUT_F,
@@ -42,27 +46,29 @@ def _flush(cross, nb, inb, outb, cq, ci, cj, ns, order, P, springs, f, t, pair):
     S = STRIDE
     md = 0.0
     for c in range(nb):
+        q = uint64(cq[c])
         for k in range(N_SPRING):
-            springs[cq[c], k] = outb[(OUT_S + k) * S + c]
+            springs[q, k] = outb[(OUT_S + k) * S + c]
         if outb[OUT_DELTA * S + c] > md:
             md = outb[OUT_DELTA * S + c]
         if cross:
             for k in range(N_PAIR):
-                pair[cq[c], k] = outb[k * S + c]
+                pair[q, k] = outb[k * S + c]
     if not cross:
         for e in range(ns):
-            c = order[e]
-            if c >= 0:
-                i = ci[c]
-                j = cj[c]
+            o = order[e]
+            if o >= 0:
+                c = uint64(o)
+                i = uint64(ci[c])
+                j = uint64(cj[c])
                 for d in range(3):
                     f[i, d] += outb[(OUT_F + d) * S + c]
                     f[j, d] -= outb[(OUT_F + d) * S + c]
                     t[i, d] += outb[(OUT_TI + d) * S + c]
                     t[j, d] += outb[(OUT_TJ + d) * S + c]
             else:
-                q = -c - 1
-                i = ci[B + e]
+                q = uint64(-o - 1)
+                i = uint64(ci[B + e])
                 for d in range(3):
                     f[i, d] += pair[q, OUT_F + d]
                     t[i, d] += pair[q, OUT_TI + d]
@@ -96,17 +102,16 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, grain_of, springs
     # one flat loop over the entries, not a loop per grain: with 0-4 entries per grain, an inner
     # loop would mispredict its exit at almost every grain
     for r in range(xq.shape[0] if cross else start[i1] - start[i0]):
-        if cross:
-            i = xi[r]
-            q = xq[r]
-        else:
-            q = start[i0] + r
-            i = grain_of[q]
-        j = index[q]
-        if not cross and j >= i1:
+        qs = xq[r] if cross else start[i0] + r
+        q = uint64(qs)
+        i = uint64(xi[r] if cross else grain_of[q])
+        js = index[q]
+        j = uint64(js)
+        if not cross and js >= i1:
             if touch[q]:  # a cross record, evaluated in phase 1
-                order[ns] = -q - 1
-                ci[B + ns] = i
+                e = ns & (B - 1)
+                order[e] = -qs - 1
+                ci[B + e] = i
                 ns += 1
         else:
             dx = x[j, 0] - x[i, 0]
@@ -115,20 +120,21 @@ def _contacts(i0, i1, cross, xi, xq, x, v, w, P, start, index, grain_of, springs
             L2 = dx * dx + dy * dy + dz * dz
             if L2 < two_r2 and L2 > 0.0:
                 touch[q] = 1
-                inb[(IN_D + 0) * S + nb] = dx
-                inb[(IN_D + 1) * S + nb] = dy
-                inb[(IN_D + 2) * S + nb] = dz
-                inb[IN_L2 * S + nb] = L2
+                c = nb & (B - 1)
+                inb[(IN_D + 0) * S + c] = dx
+                inb[(IN_D + 1) * S + c] = dy
+                inb[(IN_D + 2) * S + c] = dz
+                inb[IN_L2 * S + c] = L2
                 for d in range(3):
-                    inb[(IN_VR + d) * S + nb] = v[j, d] - v[i, d]
-                    inb[(IN_WI + d) * S + nb] = w[i, d]
-                    inb[(IN_WJ + d) * S + nb] = w[j, d]
+                    inb[(IN_VR + d) * S + c] = v[j, d] - v[i, d]
+                    inb[(IN_WI + d) * S + c] = w[i, d]
+                    inb[(IN_WJ + d) * S + c] = w[j, d]
                 for k in range(N_SPRING):
-                    inb[(IN_S + k) * S + nb] = springs[q, k]
-                cq[nb] = q
-                ci[nb] = i
-                cj[nb] = j
-                order[ns] = nb
+                    inb[(IN_S + k) * S + c] = springs[q, k]
+                cq[c] = q
+                ci[c] = i
+                cj[c] = j
+                order[ns & (B - 1)] = nb
                 nb += 1
                 ns += 1
             else:
@@ -176,12 +182,13 @@ def compute_forces(x, v, w, P, start, index, grain_of, springs, touch, f, t, chu
                                     v, w, P, start, index, grain_of, springs, touch, f, t,
                                     pair)
     for k in prange(n_chunks):
-        for g in range(bounds[k], bounds[k + 1]):
+        for gs in range(bounds[k], bounds[k + 1]):
+            g = uint64(gs)
             for d in range(3):
                 f[g, d] = -m * drag * v[g, d]
                 t[g, d] = -inertia * drag * w[g, d]
             for r in range(rstart[g], rstart[g + 1]):  # cross records where g is j
-                q = rindex[r]
+                q = uint64(rindex[r])
                 if touch[q]:
                     for d in range(3):
                         f[g, d] -= pair[q, OUT_F + d]
