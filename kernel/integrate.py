@@ -385,8 +385,7 @@ class Simulation:
     def contact_pairs(self):
         """(i, j) of the touching contacts, i < j, as of the last force evaluation."""
         sel = self.touch.astype(bool)
-        i = np.repeat(np.arange(self.n), np.diff(self.start))[sel]
-        return i, self.index[sel]
+        return self.grain_of[sel], self.index[sel]
 
     def kinetic_energy(self) -> float:
         m = self.material
