@@ -1,0 +1,30 @@
+# The model's choices, one at a time, at N = 1000, sph-sph, 2 replicas: a relaxation 4x longer than the default (8 us with drag, 2 us without).
+# Everything else as the N = 1000 point of campaigns/size-300-1000.yaml (the default, 3 replicas,
+# same seeds and search), against which the shift is taken. Cost: docs/size-study.md.
+name: choices-relaxation-4x
+material:
+  preset: silica-0.76um
+aggregates:
+  n_grains: 1000
+  filling_factor: 0.24
+  seed: 11
+relaxation:
+  drag_duration: 8.0e-6
+  free_duration: 2.0e-6
+geometries: [sph-sph]
+velocities:
+  search:
+    range: [2.5, 15.0]
+    initial: [2.5, 5.0, 7.5, 10.0, 15.0]
+    tolerance: 0.25
+    max_rounds: 8
+replicas: 2
+run:
+  dt: 50.0e-12
+  duration: 200.0e-6
+  duration_reference_grains: 20000
+  checkpoint_interval: 5.0e-6
+  output_interval: 0.5e-6
+  early_stop:
+    enabled: true
+    window: 10.0e-6
