@@ -591,7 +591,8 @@ def _search_text(g) -> str:
 def reanalyse(spec: Path = typer.Argument(..., help="campaign spec (YAML) whose `analysis` to apply"),
               db: Optional[str] = DbOpt, workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt):
     """Apply the spec's `analysis` to the finished runs of its campaign, from their final
-    snapshots; runs not yet done take it when they run. Safe to stop and repeat."""
+    snapshots, and record the aggregates' structure again from the aggregate cache; runs not
+    yet done take it when they run. Safe to stop and repeat."""
     from sqlalchemy import select, update
     from dustcollide.campaign.db import Campaign, Outcome, Run, ingest, open_database
     from dustcollide.campaign.worker import RunFailed, reanalyse_run
@@ -623,7 +624,7 @@ def reanalyse(spec: Path = typer.Argument(..., help="campaign spec (YAML) whose 
         for key, spec_json, wd, _ in todo:
             new = RunSpec.model_validate_json(spec_json).model_copy(update={"analysis": cs.analysis})
             try:
-                outcome = reanalyse_run(new.model_dump_json(), wd)
+                outcome = reanalyse_run(new.model_dump_json(), wd, _workroot(db, workdir) / "aggregates")
             except RunFailed as exc:
                 failed.append({"key": key, "error": str(exc)})
                 continue
@@ -662,7 +663,8 @@ class Axis(str, Enum):
 
 
 @app.command()
-def report(db: Optional[str] = DbOpt, campaign: Optional[str] = typer.Option(None, "--campaign"),
+def report(db: Optional[str] = DbOpt,
+           campaign: Optional[list[str]] = typer.Option(None, "--campaign", help="campaign [default: the latest]; given more than once: one size series over campaigns that differ only in n_grains"),
            out: Optional[Path] = typer.Option(None, "--out", help="folder for report.md, report.json and figures"),
            velocity: Optional[float] = typer.Option(None, "--velocity", help="velocity [m/s] of the fragment, angle and mass figures [default: highest finished]"),
            axis: Axis = typer.Option(Axis.z, "--axis", help="snapshot projection axis"),
@@ -671,9 +673,16 @@ def report(db: Optional[str] = DbOpt, campaign: Optional[str] = typer.Option(Non
            as_json: bool = JsonOpt):
     """Growth-ratio table, v_fu and v_gr per geometry, fragment statistics, figures."""
     from dustcollide.campaign.db import open_database
-    from dustcollide.campaign.report import build_report, markdown, write_report
+    from dustcollide.campaign.report import build_report, build_series_report, markdown, write_report
     engine = open_database(_db(db), create=False)
-    rep = build_report(engine, campaign, n_target=extrapolate_to)
+    campaigns = list(dict.fromkeys(campaign or []))
+    if len(campaigns) > 1:
+        if render or velocity is not None:
+            raise UserError("--render and --velocity: for one campaign; expected one --campaign with them")
+        rep = build_series_report(engine, campaigns, n_target=extrapolate_to)
+    else:
+        campaign = campaigns[0] if campaigns else None
+        rep = build_report(engine, campaign, n_target=extrapolate_to)
     if render not in (None, "povray"):
         raise UserError(f"--render {render!r}: expected 'povray'")
     if render and out is None:

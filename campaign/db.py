@@ -18,8 +18,9 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, rela
 
 from dustcollide.campaign.errors import UserError
 
-SCHEMA_VERSION = 3  # 2: run keys without analysis and output cadence; τ fits; campaign physics
+SCHEMA_VERSION = 4  # 2: run keys without analysis and output cadence; τ fits; campaign physics
                     # 3: each run's filling factor and sweep point
+                    # 4: the structure of each run's aggregates (aggregate_structures, structures)
 STATUSES = ("pending", "running", "done", "failed", "interrupted")
 
 
@@ -125,6 +126,31 @@ class TimeSeries(Base):
     n_fragments: Mapped[int] = mapped_column(BigInteger)
     n_contacts: Mapped[int] = mapped_column(BigInteger)
     kinetic_energy: Mapped[float] = mapped_column(Float)
+
+
+class AggregateStructure(Base):
+    """One initial aggregate of a run (1 or 2), as built or as relaxed ("built", "relaxed")."""
+    __tablename__ = "aggregate_structures"
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), primary_key=True)
+    aggregate: Mapped[int] = mapped_column(Integer, primary_key=True)
+    stage: Mapped[str] = mapped_column(String(20), primary_key=True)
+    shape: Mapped[str] = mapped_column(String(20))
+    n_grains: Mapped[int] = mapped_column(BigInteger)
+    mean_coordination: Mapped[float] = mapped_column(Float)
+    single_contact_fraction: Mapped[float] = mapped_column(Float)
+    radius_of_gyration: Mapped[Optional[float]] = mapped_column(Float)  # [m]; null if migrated
+
+
+STRUCTURES_VIEW = """
+CREATE VIEW structures AS
+SELECT c.name AS campaign, r.key AS key, r.geometry AS geometry, r.velocity AS velocity,
+       r.replica AS replica, r.seed AS seed, r.sweep AS sweep, a.aggregate AS aggregate,
+       a.stage AS stage, a.shape AS shape, a.n_grains AS n_grains,
+       a.mean_coordination AS mean_coordination,
+       a.single_contact_fraction AS single_contact_fraction,
+       a.radius_of_gyration AS radius_of_gyration
+FROM aggregate_structures a JOIN runs r ON r.id = a.run_id JOIN campaigns c ON c.id = r.campaign_id
+"""
 
 
 RESULTS_VIEW = """
@@ -319,7 +345,7 @@ def _create(engine: Engine) -> None:
             conn.exec_driver_sql("BEGIN")  # else pysqlite runs each CREATE in autocommit
         Base.metadata.create_all(conn)
         conn.execute(insert(Meta).values(key="schema_version", value=str(SCHEMA_VERSION)))
-        conn.execute(text(RESULTS_VIEW))
+        _create_views(conn)
 
 
 def register(engine: Engine, spec, runs, workroot: Path) -> tuple[Campaign, int]:
@@ -383,13 +409,33 @@ def _register(engine: Engine, spec, runs, workroot: Path) -> tuple[Campaign, int
     return camp, added
 
 
+def _create_views(conn) -> None:
+    for name, sql in (("results", RESULTS_VIEW), ("structures", STRUCTURES_VIEW)):
+        conn.exec_driver_sql(f"DROP VIEW IF EXISTS {name}")
+        conn.execute(text(sql))
+
+
+def structure_rows(run_id: int, aggregates) -> list:
+    """AggregateStructure rows from an outcome's aggregate records (none where a record lacks
+    the structure, as outcomes made before it was kept)."""
+    rows = []
+    for k, agg in enumerate(aggregates or [], start=1):
+        for stage, st in (agg.get("structure") or {}).items():
+            rows.append(AggregateStructure(
+                run_id=run_id, aggregate=k, stage=stage, shape=agg["shape"]["kind"],
+                n_grains=st["n_grains"], mean_coordination=st["mean_coordination"],
+                single_contact_fraction=st["single_contact_fraction"],
+                radius_of_gyration=st["radius_of_gyration"]))
+    return rows
+
+
 def ingest(engine: Engine, run_key: str, outcome) -> None:
     """Store one finished run's outcome, in one transaction."""
     with Session(engine) as s, s.begin():
         run = s.scalar(select(Run).where(Run.key == run_key))
         if run.outcome is not None:
             s.delete(run.outcome)
-            for table in (FragmentSize, MonomerAngle, TimeSeries):
+            for table in (FragmentSize, MonomerAngle, TimeSeries, AggregateStructure):
                 s.query(table).filter(table.run_id == run.id).delete()
             s.flush()
         taus = list(outcome.tau.values())
@@ -409,6 +455,7 @@ def ingest(engine: Engine, run_key: str, outcome) -> None:
             detail={"tau": outcome.tau, "tau_fit": outcome.tau_fit, "aggregates": outcome.aggregates,
                     "fragment_origins": outcome.fragment_origins})
         s.add_all(FragmentSize(run_id=run.id, size=k, count=v) for k, v in outcome.size_counts.items())
+        s.add_all(structure_rows(run.id, outcome.aggregates))
         edges, counts = outcome.monomer_angles["edges_deg"], outcome.monomer_angles["counts"]
         s.add_all(MonomerAngle(run_id=run.id, bin=b, theta_lo=edges[b], theta_hi=edges[b + 1],
                                count=int(counts[b])) for b in range(len(counts)))
@@ -595,12 +642,35 @@ def _migrate_2_to_3(conn) -> list[str]:
     return []
 
 
+def _migrate_3_to_4(conn) -> list[str]:
+    """The aggregates' structure as rows. Outcomes of version 3 kept the relaxed aggregates'
+    coordination histogram only: their relaxed rows have the mean coordination and the one-contact
+    share, no radius of gyration, and no built rows; `dustcollide reanalyse` fills in the rest."""
+    AggregateStructure.__table__.create(conn)
+    rows, partial = [], 0
+    for rid, detail in conn.execute(select(Outcome.run_id, Outcome.detail)).all():
+        for k, agg in enumerate((detail or {}).get("aggregates") or [], start=1):
+            hist = (agg.get("relaxation") or {}).get("coordination_histogram")
+            if not hist:
+                continue
+            n = sum(hist)
+            rows.append({"run_id": rid, "aggregate": k, "stage": "relaxed", "shape": agg["shape"]["kind"],
+                         "n_grains": n, "mean_coordination": sum(c * h for c, h in enumerate(hist)) / n,
+                         "single_contact_fraction": (hist[1] if len(hist) > 1 else 0) / n,
+                         "radius_of_gyration": None})
+            partial += 1
+    if rows:
+        conn.execute(insert(AggregateStructure), rows)
+    return [f"{partial} relaxed aggregate(s) recorded without a radius of gyration or the built "
+            f"structure; `dustcollide reanalyse SPEC` records them"] if partial else []
+
+
 def sha_of(text_: str) -> str:
     import hashlib
     return hashlib.sha256(text_.encode()).hexdigest()
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3}  # from version: function(conn) -> notes
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4}  # from version: function(conn) -> notes
 
 
 def migrate(db: str) -> dict:
@@ -647,8 +717,7 @@ def migrate(db: str) -> dict:
             while version != SCHEMA_VERSION:
                 notes += MIGRATIONS[version](conn)
                 version += 1
-            conn.exec_driver_sql("DROP VIEW IF EXISTS results")
-            conn.execute(text(RESULTS_VIEW))
+            _create_views(conn)
             conn.execute(update(Meta).where(Meta.key == "schema_version").values(value=str(version)))
         return {"from": start, "to": SCHEMA_VERSION, "backup": str(backup) if backup else None,
                 "notes": notes}

@@ -8,7 +8,7 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from dustcollide.campaign.db import Campaign, Outcome, Run
+from dustcollide.campaign.db import AggregateStructure, Campaign, Outcome, Run
 from dustcollide.campaign.errors import UserError
 from dustcollide.campaign.output import dumps
 from dustcollide.kernel.critical import critical_velocities
@@ -85,6 +85,9 @@ def build_report(engine, campaign: str | None = None, n_boot: int = 1000,
                            "in_progress": st.in_progress,
                            "non_monotone": {f"{t.target:g}": list(t.turns) for t in st.targets
                                             if t.non_monotone}}
+    structure = aggregate_structures(engine, campaign)
+    for g in groups:
+        g["structure"] = structure.get((json.dumps(g["sweep"], sort_keys=True), g["geometry"]), [])
     points = {json.dumps(g["sweep"], sort_keys=True) for g in groups}
     geometries = ({g["geometry"]: {k: v for k, v in g.items() if k not in ("sweep", "geometry")}
                    for g in groups} if len(points) <= 1 else {})
@@ -95,7 +98,83 @@ def build_report(engine, campaign: str | None = None, n_boot: int = 1000,
                            "versions": sorted(v for v in versions if v)}}
 
 
+STRUCTURE_FIELDS = ("mean_coordination", "single_contact_fraction", "radius_of_gyration")
+
+
+def aggregate_structures(engine, campaign: str) -> dict:
+    """Per curve ((sweep JSON, geometry)): the structure of its initial aggregates, one entry per
+    aggregate (1, 2) and stage (built, relaxed), each quantity the mean over the distinct
+    aggregates (one per replica: every velocity of a replica starts from the same two) with
+    their number; None where no aggregate has it (outcomes migrated from before it was kept)."""
+    with Session(engine) as s:
+        rows = s.execute(select(Run.sweep, Run.geometry, Run.replica, AggregateStructure)
+                         .join(AggregateStructure, AggregateStructure.run_id == Run.id).join(Campaign)
+                         .where(Campaign.name == campaign, Run.status == "done").order_by(Run.id)).all()
+    distinct = defaultdict(dict)  # curve -> (aggregate, stage) -> replica -> row
+    for sweep, geom, replica, a in rows:
+        distinct[(json.dumps(sweep or {}, sort_keys=True), geom)].setdefault(
+            (a.aggregate, a.stage), {}).setdefault(replica, a)
+    out = {}
+    for curve, entries in distinct.items():
+        out[curve] = []
+        for (k, stage), by_replica in sorted(entries.items(), key=lambda e: (e[0][0], e[0][1] != "built")):
+            aggs = list(by_replica.values())
+            entry = {"aggregate": k, "stage": stage, "shape": aggs[0].shape,
+                     "n_grains": aggs[0].n_grains, "aggregates": len(aggs)}
+            for f in STRUCTURE_FIELDS:
+                vals = [getattr(a, f) for a in aggs if getattr(a, f) is not None]
+                entry[f] = sum(vals) / len(vals) if vals else None
+                entry[f"{f}_n"] = len(vals)
+            out[curve].append(entry)
+    return out
+
+
 SIZE_AXIS = "aggregates.n_grains"
+
+
+def build_series_report(engine, campaigns: list[str], n_target: int = 20000) -> dict:
+    """One size series over several campaigns that differ only in their grains per aggregate
+    (e.g. one campaign per size, with its own replicas and search range): each campaign's
+    curves, placed at their N, and the critical velocities against N with the size laws. The
+    campaigns' physics must agree but for aggregates.n_grains (and geometries they do not share)."""
+    import copy
+    from dustcollide.schemas.campaign import physics_differences
+    reports = [build_report(engine, name, n_target=n_target) for name in campaigns]
+    with Session(engine) as s:
+        physics = {name: json.loads(s.scalar(select(Campaign.physics_json).where(Campaign.name == name)))
+                   for name in campaigns}
+    first = campaigns[0]
+    for name in campaigns[1:]:
+        a, b = copy.deepcopy(physics[first]), copy.deepcopy(physics[name])
+        a["aggregates"].pop("n_grains"), b["aggregates"].pop("n_grains")
+        diff = physics_differences(a, b)
+        if diff:
+            raise UserError(f"--campaign {name!r}: its physics differs from {first!r} in {diff[0]}; "
+                            f"expected campaigns that differ only in aggregates.n_grains for one size series")
+    groups, runs = [], []
+    for name, rep in zip(campaigns, reports):
+        for g in rep["groups"]:
+            sizes = {r["n_grains"][0] for r in rep["runs"]
+                     if r["geometry"] == g["geometry"] and r["sweep"] == g["sweep"]}
+            if SIZE_AXIS not in g["sweep"] and len(sizes) == 1:
+                g["sweep"] = {**g["sweep"], SIZE_AXIS: sizes.pop()}
+            groups.append({**g, "campaign": name})
+        for r in rep["runs"]:
+            if SIZE_AXIS not in r["sweep"]:
+                r["sweep"] = {**r["sweep"], SIZE_AXIS: r["n_grains"][0]}
+            runs.append({**r, "campaign": name})
+    keys = [(json.dumps(g["sweep"], sort_keys=True), g["geometry"]) for g in groups]
+    repeated = sorted({k for k in keys if keys.count(k) > 1})
+    if repeated:
+        raise UserError(f"--campaign: two campaigns hold the same curve ({repeated[0][1]} at "
+                        f"{repeated[0][0]}); expected each size in one campaign")
+    return {"campaign": " + ".join(campaigns), "campaigns": list(campaigns), "geometries": {},
+            "groups": groups, "sweeps": [sw for sw in sweep_series(groups, n_target) if sw["axis"] == SIZE_AXIS],
+            "runs": runs,
+            "analyses": [a for i, rep in enumerate(reports) for a in rep["analyses"]
+                         if a not in [b for r in reports[:i] for b in r["analyses"]]],
+            "provenance": {k: sorted({x for rep in reports for x in rep["provenance"][k]})
+                           for k in ("git_commits", "versions")}}
 
 
 def sweep_series(groups, n_target: int = 20000) -> list[dict]:
@@ -242,6 +321,18 @@ def markdown(report: dict) -> str:
                                 f"{iv['n_crossed']} of {iv['n_boot']} resamples crossed within the range")
     if iv_lines:
         lines += ["Intervals:", ""] + iv_lines + [""]
+    st_lines = [f"| {_label(g)} | {e['aggregate']} ({e['shape']}, {e['n_grains']} grains) | {e['stage']} | "
+                f"{e['aggregates']} | {_f(e['mean_coordination'], '{:.3f}')} | "
+                f"{_f(e['single_contact_fraction'], '{:.3f}')} | "
+                f"{_f(None if e['radius_of_gyration'] is None else e['radius_of_gyration'] * 1e6, '{:.3f}')} |"
+                for g in groups for e in g.get("structure", [])]
+    if st_lines:
+        lines += ["## Structure of the initial aggregates", "",
+                  "| curve | aggregate | stage | aggregates | mean coordination [contacts/grain] | "
+                  "share with one contact | R_g [µm] |", "|---" * 7 + "|"] + st_lines + [
+                  "", "Means over the distinct aggregates (one per replica); contacts at L < 2r; R_g of "
+                  "the grain centres. \"built\": as placed by random attachment, \"relaxed\": after the "
+                  "relaxation, as they collide (query the `structures` view for every run).", ""]
     notes = [(_label(g), t) for g in groups for t in g["notes"]]
     if notes:
         lines += ["Notes:", ""] + [f"- {n}: {t}" for n, t in notes] + [""]
@@ -279,7 +370,8 @@ def write_report(report: dict, out: Path, engine=None, figures: bool = True,
     if engine is not None and figures:
         from dustcollide.campaign.figures import write_figures
         from dustcollide.campaign.figures import _save, sweep_figures
-        pngs = write_figures(engine, report["campaign"], out, velocity=velocity, axis=axis)
+        if "campaigns" not in report:  # a series over campaigns: its size figure only
+            pngs = write_figures(engine, report["campaign"], out, velocity=velocity, axis=axis)
         pngs += [_save(fig, out / name) for name, fig in sweep_figures(report).items()]
         text += "\n## Figures\n\n" + "\n\n".join(f"![{p.stem.replace('_', ' ')}]({p.name})"
                                                    for p in pngs) + "\n"

@@ -15,7 +15,7 @@ import numpy as np
 
 from dustcollide.campaign.provenance import provenance
 from dustcollide.kernel import ANALYSIS_VERSION
-from dustcollide.kernel.aggregate import cached_aggregate
+from dustcollide.kernel.aggregate import aggregate_structure, cached_aggregate
 from dustcollide.kernel.collision import place_collision
 from dustcollide.kernel.files import atomic_file
 from dustcollide.kernel.fragments import fragment_labels
@@ -94,17 +94,26 @@ def _settled(rows, window):
     return False
 
 
-def setup_collision(spec: RunSpec, cache_dir, threads=1):
+def initial_aggregates(spec: RunSpec, cache_dir, threads=1):
+    """The two relaxed aggregates (body frame) and what the outcome records of each: shape,
+    orientation, seed, relaxation report and structure as built and as relaxed."""
     material = spec.material
     bodies, reports = [], []
     for k, agg in enumerate(spec.geometry.aggregates):
         semi = agg.shape.semi_axes(spec.n_grains[k], spec.filling_factors[k], material.radius)
-        x, report = cached_aggregate(cache_dir, semi, spec.n_grains[k], material, spec.seeds[k],
-                                     spec.relaxation, threads=threads)
+        x, report, built = cached_aggregate(cache_dir, semi, spec.n_grains[k], material,
+                                            spec.seeds[k], spec.relaxation, threads=threads)
         bodies.append(x)
         reports.append({"shape": agg.shape.model_dump(), "semi_axes": list(semi),
                         "orientation": list(agg.orientation.axis), "seed": spec.seeds[k],
-                        "relaxation": report})
+                        "relaxation": report,
+                        "structure": {"built": built, "relaxed": aggregate_structure(material, x)}})
+    return bodies, reports
+
+
+def setup_collision(spec: RunSpec, cache_dir, threads=1):
+    material = spec.material
+    bodies, reports = initial_aggregates(spec, cache_dir, threads)
     a1, a2 = (a.orientation.axis for a in spec.geometry.aggregates)
     x, v, origin = place_collision(bodies[0], bodies[1], a1, a2, spec.velocity, material.radius,
                                    spec.run.gap, spec.geometry.impact_parameter)
@@ -205,12 +214,14 @@ def _write_result(wd: Path, x, v, origin, outcome: RunOutcome) -> None:
     write_atomic(wd / "outcome.json", outcome.model_dump_json(exclude={"labels"}))
 
 
-def reanalyse_run(spec_json: str, workdir) -> RunOutcome:
+def reanalyse_run(spec_json: str, workdir, cache_dir) -> RunOutcome:
     """Apply spec_json's analysis to a finished run from its final snapshot: the outcome a fresh
     run with that analysis would store (the trajectory, time series and provenance are the run's;
-    the provenance gains "reanalysed": the code that re-analysed it). Rewrites final.npz (its
-    labels) and outcome.json; a kill between the two leaves the old outcome, so doing it again
-    finishes it."""
+    the provenance gains "reanalysed": the code that re-analysed it). The aggregates' records
+    (relaxation and structure) are taken again from the aggregate cache in cache_dir, which
+    builds and relaxes them anew where they are missing (deterministic: the same aggregates).
+    Rewrites final.npz (its labels) and outcome.json; a kill between the two leaves the old
+    outcome, so doing it again finishes it."""
     spec = RunSpec.model_validate_json(spec_json)
     wd = Path(workdir)
     old = read_outcome(wd / "outcome.json")
@@ -220,9 +231,11 @@ def reanalyse_run(spec_json: str, workdir) -> RunOutcome:
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise RunFailed(f"{wd / 'final.npz'}: unreadable final snapshot ({exc})") from None
     keep = old.model_dump(include={"timeseries", "steps", "simulated_time", "early_stopped",
-                                   "max_overlap", "wall_s", "grain_steps_per_s", "aggregates"})
+                                   "max_overlap", "wall_s", "grain_steps_per_s"})
     prov = {**old.provenance, "reanalysed": {**provenance(), "analysis": analysis_record(spec.analysis)}}
-    outcome = RunOutcome(key=spec.key, **analyse(spec, x, v, origin), **keep, provenance=prov)
+    aggregates = initial_aggregates(spec, cache_dir)[1]
+    outcome = RunOutcome(key=spec.key, **analyse(spec, x, v, origin), **keep, aggregates=aggregates,
+                         provenance=prov)
     _write_result(wd, x, v, origin, outcome)
     return outcome
 

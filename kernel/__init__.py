@@ -9,8 +9,9 @@ from pathlib import Path
 
 KERNEL_VERSION = "1"
 # The fragment analysis' own version: an outcome records it with its settings, so `reanalyse`
-# redoes outcomes of an older one. 2: τ by discrete maximum likelihood (1: least squares).
-ANALYSIS_VERSION = 2
+# redoes outcomes of an older one. 2: τ by discrete maximum likelihood (1: least squares);
+# 3: the aggregates' structure as built and as relaxed (coordination, one-contact share, R_g).
+ANALYSIS_VERSION = 3
 
 
 def numba_cache_dir() -> Path:

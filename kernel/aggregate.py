@@ -293,15 +293,28 @@ def _kinetic(material, v, w):
     return 0.5 * material.mass * (v * v).sum() + 0.5 * material.moment_of_inertia * (w * w).sum()
 
 
+def aggregate_structure(material, x) -> dict:
+    """The structure of an aggregate: grains, mean coordination number (contacts at L < 2r per
+    grain), share of grains with exactly one contact, radius of gyration R_g = √⟨|x − x_cm|²⟩ [m]
+    (grain centres, equal masses), and the coordination histogram."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+    n = len(x)
+    coord = np.bincount(contact_pairs(x, 2.0 * material.radius).ravel(), minlength=n)
+    d = x - x.mean(axis=0)
+    return {"n_grains": int(n), "mean_coordination": float(coord.mean()),
+            "single_contact_fraction": float(np.count_nonzero(coord == 1) / n),
+            "radius_of_gyration": float(np.sqrt((d * d).sum(axis=1).mean())),
+            "coordination_histogram": np.bincount(coord).tolist()}
+
+
 def analyse_aggregate(material, x, semi_axes=None, shells=10):
     """Fragments, Φ, radial profile and coordination of an aggregate at rest (dict)."""
     n, r = len(x), material.radius
     sizes = np.bincount(fragment_labels(x, 2.0 * r))
-    pairs = contact_pairs(x, 2.0 * r)
-    coord = np.bincount(pairs.ravel(), minlength=n)
+    st = aggregate_structure(material, x)
     out = dict(n_fragments=int(len(sizes)), largest_fragment=int(sizes.max()),
-               coordination_histogram=np.bincount(coord).tolist(),
-               mean_coordination=float(coord.mean()), filling_factor=None, radial_profile=None)
+               coordination_histogram=st["coordination_histogram"],
+               mean_coordination=st["mean_coordination"], filling_factor=None, radial_profile=None)
     if semi_axes is not None:
         e = np.asarray(semi_axes, dtype=float)
         vshape = 4.0 / 3.0 * math.pi * e.prod()
@@ -359,20 +372,29 @@ def aggregate_cache_key(semi_axes, n, material, seed, protocol=None) -> str:
 def cached_aggregate(folder, shape_semi_axes, n, material, seed, protocol=None, threads=1):
     """Built (and, with a protocol, relaxed) aggregate, loaded from folder/<key>.npz when present.
 
-    Returns (x, relaxation report as a dict, or None without a protocol).
+    Returns (x, relaxation report as a dict or None without a protocol, structure of the
+    aggregate as built, before relaxation: aggregate_structure). A cache file written before
+    the built structure was kept gets it by building the aggregate again (deterministic).
     """
     key = aggregate_cache_key(shape_semi_axes, n, material, seed, protocol)
     folder = os.fspath(folder)
     path = os.path.join(folder, f"aggregate-{key}.npz")
+    spacing = attachment_distance(material)
     if os.path.exists(path):
         with np.load(path) as z:
-            return z["x"].copy(), json.loads(str(z["report"]))
-    x = build_aggregate(shape_semi_axes, n, material.radius, attachment_distance(material), seed)
+            x, report = z["x"].copy(), json.loads(str(z["report"]))
+            built = json.loads(str(z["built"])) if "built" in z.files else None
+        if built is None:
+            built = aggregate_structure(material, build_aggregate(shape_semi_axes, n, material.radius,
+                                                                  spacing, seed))
+        return x, report, built
+    x = build_aggregate(shape_semi_axes, n, material.radius, spacing, seed)
+    built = aggregate_structure(material, x)
     report = None
     if protocol is not None:
         x, rep = relax_aggregate(material, x, protocol, shape_semi_axes, threads=threads)
         report = rep.as_dict()
     os.makedirs(folder, exist_ok=True)
     with atomic_file(path) as fh:
-        np.savez(fh, x=x, report=json.dumps(report))
-    return x, report
+        np.savez(fh, x=x, report=json.dumps(report), built=json.dumps(built))
+    return x, report, built

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dustcollide.kernel.aggregate import (aggregate_cache_key, attachment_distance, build_aggregate,
-                              cached_aggregate, ellipsoid_distance, relax_aggregate,
-                              rigid_motion)
+from dustcollide.kernel.aggregate import (aggregate_cache_key, aggregate_structure, attachment_distance,
+                              build_aggregate, cached_aggregate, ellipsoid_distance,
+                              relax_aggregate, rigid_motion)
 from dustcollide.kernel.fragments import fragment_labels
 from dustcollide.schemas.geometry import PROLATE_2_1, SPHERE, Shape
 from dustcollide.schemas.material import Material
@@ -149,10 +149,45 @@ def test_cache(tmp_path):
     assert len({k, aggregate_cache_key(e, 200, MAT, 4, SHORT), aggregate_cache_key(e, 201, MAT, 3, SHORT),
                 aggregate_cache_key(e, 200, MAT, 3, None),
                 aggregate_cache_key(e, 200, MAT.model_copy(update={"surface_energy": 0.02}), 3, SHORT)}) == 5
-    a, report = cached_aggregate(tmp_path, e, 200, MAT, 3, None)
+    a, report, built = cached_aggregate(tmp_path, e, 200, MAT, 3, None)
     assert report is None
     files = list(tmp_path.iterdir())
     assert len(files) == 1 and files[0].name.endswith(".npz")
     assert np.array_equal(a, build_aggregate(e, 200, R, SPACING, 3))
+    assert built == aggregate_structure(MAT, a)
+    assert cached_aggregate(tmp_path, e, 200, MAT, 3, None)[2] == built
     assert np.array_equal(a, cached_aggregate(tmp_path, e, 200, MAT, 3, None)[0])
     assert len(list(tmp_path.iterdir())) == 1
+    # a cache file from before the built structure was kept: it is rebuilt, the same
+    with np.load(files[0]) as z:
+        old = {"x": z["x"], "report": z["report"]}
+    np.savez(files[0], **old)
+    assert cached_aggregate(tmp_path, e, 200, MAT, 3, None)[2] == built
+
+
+def test_structure_by_hand():
+    """Four grains on a line, 1.9r, 1.9r and 2.05r apart: the last pair does not touch (L > 2r).
+    Coordination (1, 2, 1, 0); centres at 0, 1.9, 3.8, 5.85 r about the mean 2.8875 r:
+    ⟨d²⟩ = (2.8875² + 0.9875² + 0.9125² + 2.9625²)/4 = 4.73046875 r²."""
+    x = np.array([[0.0, 0, 0], [1.9, 0, 0], [3.8, 0, 0], [5.85, 0, 0]]) * R
+    st = aggregate_structure(MAT, x)
+    assert st["n_grains"] == 4 and st["coordination_histogram"] == [1, 2, 1]
+    assert st["mean_coordination"] == 1.0 and st["single_contact_fraction"] == 0.5
+    assert st["radius_of_gyration"] == pytest.approx(math.sqrt(4.73046875) * R, rel=1e-12)
+    # a closed square of side 1.9r (diagonals 2.69r apart): two contacts each, none with one
+    sq = np.array([[0.0, 0, 0], [1.9, 0, 0], [1.9, 1.9, 0], [0, 1.9, 0]]) * R + 3e-6
+    st = aggregate_structure(MAT, sq)
+    assert (st["mean_coordination"], st["single_contact_fraction"]) == (2.0, 0.0)
+    assert st["radius_of_gyration"] == pytest.approx(1.9 * R / math.sqrt(2), rel=1e-12)
+
+
+def test_built_aggregate_structure():
+    """Random attachment adds each grain touching one placed grain: at least N - 1 contacts
+    (mean coordination >= 2(N - 1)/N); the aggregate fills its sphere about uniformly, so R_g is
+    near √(3/5) of the sphere's radius less one grain radius (within 10 %)."""
+    n = 1000
+    e = SPHERE.semi_axes(n, 0.24, R)
+    st = aggregate_structure(MAT, build_aggregate(e, n, R, SPACING, seed=5))
+    assert st["mean_coordination"] >= 2 * (n - 1) / n
+    assert 0.0 < st["single_contact_fraction"] < 1.0
+    assert st["radius_of_gyration"] == pytest.approx(math.sqrt(0.6) * (e[0] - R), rel=0.10)

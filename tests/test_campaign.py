@@ -154,8 +154,18 @@ def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tm
     db = d / "dustcollide.sqlite"
     proc = subprocess.Popen([*CLI, "run", str(SMOKE), "--workers", "2", "--db", str(db)], cwd=d,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    wait_for_runs(db, "running", time.time() + 60, 0.1)
-    time.sleep(0.5)  # the six runs take ~15 s with two workers: this is mid-campaign
+    # mid-campaign: some run running and at least two still pending (a few seconds of work left)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        time.sleep(0.05)
+        try:
+            con = sqlite3.connect(db, timeout=5)
+            counts = dict(con.execute("SELECT status, COUNT(*) FROM runs GROUP BY status").fetchall())
+            con.close()
+        except sqlite3.OperationalError:
+            continue
+        if counts.get("running") and counts.get("pending", 0) >= 2:
+            break
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     con = sqlite3.connect(db)

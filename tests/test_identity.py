@@ -11,6 +11,7 @@ import yaml
 
 from conftest import cli_in_process as cli
 from dustcollide.campaign.db import SCHEMA_VERSION
+from dustcollide.kernel import ANALYSIS_VERSION
 
 MINI = {"name": "mini", "aggregates": {"n_grains": 40, "filling_factor": 0.24, "seed": 7},
         "relaxation": {"drag_duration": 0.2e-6, "free_duration": 0.05e-6},
@@ -81,7 +82,9 @@ def stored(db: Path):
          "angles": "SELECT r.key, a.bin, a.theta_lo, a.theta_hi, a.count FROM monomer_angles a JOIN runs r "
                    "ON r.id = a.run_id ORDER BY 1, 2",
          "series": "SELECT r.key, t.step, t.time, t.n1, t.n_fragments, t.n_contacts, t.kinetic_energy "
-                   "FROM timeseries t JOIN runs r ON r.id = t.run_id ORDER BY 1, 2"}
+                   "FROM timeseries t JOIN runs r ON r.id = t.run_id ORDER BY 1, 2",
+         "structures": "SELECT key, aggregate, stage, shape, n_grains, mean_coordination, "
+                       "single_contact_fraction, radius_of_gyration FROM structures ORDER BY 1, 2, 3"}
     out = {k: con.execute(v).fetchall() for k, v in q.items()}
     con.close()
     return out
@@ -152,7 +155,8 @@ def test_reanalyse_equals_a_fresh_run_and_resumes(ran, tmp_path):
     got = stored(db)
     analyses = {r[-1] for r in got["outcomes"]}  # the database records the analysis each used
     assert len(analyses) == 1
-    assert json.loads(analyses.pop()) == {**OTHER, "angle_normalisation": "per-bin", "version": 2}
+    assert json.loads(analyses.pop()) == {**OTHER, "angle_normalisation": "per-bin",
+                                       "version": ANALYSIS_VERSION}
     # a fresh campaign with that analysis from the start (same aggregates: copied cache)
     f = tmp_path / "fresh"
     shutil.copytree(d / "dustcollide-runs" / "aggregates", f / "dustcollide-runs" / "aggregates")
@@ -180,6 +184,8 @@ def _make_schema_1(db: Path):
     con = sqlite3.connect(db)
     with con:
         con.execute("DROP VIEW results")
+        con.execute("DROP VIEW structures")
+        con.execute("DROP TABLE aggregate_structures")
         for col in ("tau_small_se", "tau_large_se", "tau_small_n", "tau_large_n", "analysis"):
             con.execute(f"ALTER TABLE outcomes DROP COLUMN {col}")
         con.execute("ALTER TABLE campaigns DROP COLUMN physics_json")
@@ -216,8 +222,11 @@ def test_migrate_a_schema_1_database(ran, tmp_path):
     assert dump(Path(out["backup"])) == dump(tmp_path / "before.sqlite")   # the copy kept
     assert run_keys(db) == keys
     after = stored(db)
-    assert {k: v for k, v in after.items() if k != "outcomes"} == {k: v for k, v in values.items()
-                                                                  if k != "outcomes"}
+    assert {k: v for k, v in after.items() if k not in ("outcomes", "structures")} == \
+        {k: v for k, v in values.items() if k not in ("outcomes", "structures")}
+    # the structure as far as the old outcomes kept it: relaxed coordination, no R_g, no built
+    assert [r[:7] + (None,) for r in values["structures"] if r[2] == "relaxed"] == after["structures"]
+    assert len(after["structures"]) == 8 and "radius of gyration" in " ".join(out["notes"])
     # run plans nothing; the outcomes were made by analysis version 1: reanalyse redoes them
     res = cli("run", d / "mini.yaml", "--json", "--db", db, cwd=d)
     assert json.loads(res.stdout)["ran"] == {"done": 0, "failed": 0, "interrupted": 0}
@@ -229,3 +238,70 @@ def test_migrate_a_schema_1_database(ran, tmp_path):
     assert set(con.execute("SELECT filling_factor, sweep FROM results").fetchall()) == {(0.24, "{}")}
     con.close()
     assert json.loads(cli("migrate", "--json", "--db", db, cwd=d).stdout)["from"] == SCHEMA_VERSION
+
+
+def test_structure_of_the_aggregates_is_queryable(ran, tmp_path):
+    """Each run records both initial aggregates as built and as relaxed; the built ones are the
+    random-attachment aggregates of the run's seeds, built here again; the report averages them
+    over the distinct aggregates of each curve."""
+    from dustcollide.kernel.aggregate import aggregate_structure, attachment_distance, build_aggregate
+    from dustcollide.schemas.campaign import RunSpec
+    db = ran / "db.sqlite"
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT s.key, s.aggregate, s.stage, s.shape, s.n_grains, s.mean_coordination, "
+                       "s.single_contact_fraction, s.radius_of_gyration, r.spec_json FROM structures s "
+                       "JOIN runs r ON r.key = s.key ORDER BY 1, 2, 3").fetchall()
+    con.close()
+    assert len(rows) == 4 * 2 * 2
+    for key, k, stage, shape, n, mc, single, rg, spec_json in rows:
+        spec = RunSpec.model_validate_json(spec_json)
+        agg = spec.geometry.aggregates[k - 1]
+        assert shape == agg.shape.kind and n == 40
+        if stage == "built":
+            semi = agg.shape.semi_axes(n, 0.24, spec.material.radius)
+            x = build_aggregate(semi, n, spec.material.radius, attachment_distance(spec.material),
+                                spec.seeds[k - 1])
+            assert (mc, single, rg) == tuple(aggregate_structure(spec.material, x)[f] for f in
+                                             ("mean_coordination", "single_contact_fraction",
+                                              "radius_of_gyration"))
+        assert mc >= 2 * (n - 1) / n and 0 <= single < 1 and 0 < rg < 10 * spec.material.radius
+    rep = json.loads(cli("report", "--json", "--db", db, "--out", tmp_path / "rep", cwd=ran).stdout)
+    for g in rep["groups"]:
+        assert [(e["aggregate"], e["stage"], e["aggregates"]) for e in g["structure"]] == \
+            [(1, "built", 1), (1, "relaxed", 1), (2, "built", 1), (2, "relaxed", 1)]
+        # both velocities of the one replica start from the same aggregates: the mean is theirs
+        mine = [r for r in rows if json.loads(r[8])["geometry"]["slug"] == g["geometry"]]
+        assert g["structure"][0]["radius_of_gyration"] == mine[0][7]
+    assert "## Structure of the initial aggregates" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_report_over_campaigns_of_other_sizes(ran, tmp_path):
+    """Campaigns that differ only in N make one size series; each point is its campaign's own
+    v_fu and v_gr. Campaigns with other physics are refused, naming the field."""
+    d = copy(ran, tmp_path)
+    db = d / "db.sqlite"
+    names = ["mini"]
+    for n in (20, 30):
+        spec = {**MINI, "name": f"mini-n{n}", "aggregates": {**MINI["aggregates"], "n_grains": n}}
+        assert cli("run", write(d / f"n{n}.yaml", spec), "--workers", "2", "--db", db, cwd=d).returncode == 0
+        names.append(f"mini-n{n}")
+    args = [a for name in names for a in ("--campaign", name)]
+    rep = json.loads(cli("report", *args, "--json", "--db", db, "--out", tmp_path / "series", cwd=d).stdout)
+    assert rep["campaigns"] == names
+    own = {name: json.loads(cli("report", "--campaign", name, "--json", "--db", db, cwd=d).stdout)
+           for name in names}
+    assert {sw["geometry"] for sw in rep["sweeps"]} == {"sph-sph", "c-par-v"}
+    for sw in rep["sweeps"]:
+        assert sw["axis"] == "aggregates.n_grains" and [p["x"] for p in sw["points"]] == [20, 30, 40]
+        for p, name in zip(sw["points"], ["mini-n20", "mini-n30", "mini"]):
+            g = own[name]["geometries"][sw["geometry"]]
+            assert (p["v_fu"], p["v_gr"], p["v_fu_bound"], p["v_gr_bound"]) == \
+                (g["v_fu"], g["v_gr"], g["v_fu_bound"], g["v_gr_bound"])
+        assert set(sw["fits"]) == {"v_fu", "v_gr"}
+    assert {r["campaign"] for r in rep["runs"]} == set(names) and len(rep["runs"]) == 12
+    assert (tmp_path / "series" / "report.md").exists()
+    assert list((tmp_path / "series").glob("*.png"))  # the size figure(s)
+    damped = {**MINI, "name": "mini-damped", "material": {"overrides": {"normal_damping": 55.6}}}
+    cli("plan", write(d / "damped.yaml", damped), "--db", db, cwd=d)
+    one_error_line(cli("report", "--campaign", "mini", "--campaign", "mini-damped", "--db", db, cwd=d),
+                   "--campaign 'mini-damped'", "material.normal_damping (27.8 stored, 55.6 now)")
