@@ -43,130 +43,141 @@ def pack_parameters(material, dt, drag_time=0.0, max_overlap_fraction=0.1):
     return P
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def normal_force(delta, vn, P):
-    """Eq. 1: F_n = k_n δ^{3/2} − F_adh − A √(R_eff δ) v_n, positive repulsive."""
-    return P[KN] * delta * math.sqrt(delta) - P[FADH] - P[DAMP] * math.sqrt(P[REFF] * delta) * vn
+def make_contact_functions(jit):
+    """The contact's mode functions compiled with `jit`: njit for the CPU kernel (below), or
+    cuda.jit(device=True, inline=True) for the GPU path (kernel/gpu.py). One source for both:
+    a function under @njit calls the njit versions of its callees, so each target builds its own
+    chain from these definitions. Returns (normal_force, spring_update, contact_forces)."""
+
+    @jit
+    def normal_force(delta, vn, P):
+        """Eq. 1: F_n = k_n δ^{3/2} − F_adh − A √(R_eff δ) v_n, positive repulsive."""
+        return P[KN] * delta * math.sqrt(delta) - P[FADH] - P[DAMP] * math.sqrt(P[REFF] * delta) * vn
+
+    @jit
+    def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
+        """Rotate a stored spring into the tangent plane keeping its length, add u·dt, yield at crit."""
+        old2 = sx * sx + sy * sy + sz * sz
+        sn = sx * nx + sy * ny + sz * nz
+        sx -= sn * nx
+        sy -= sn * ny
+        sz -= sn * nz
+        new2 = sx * sx + sy * sy + sz * sz
+        if new2 > 0.0:
+            scale = math.sqrt(old2 / new2)
+            sx *= scale
+            sy *= scale
+            sz *= scale
+        sx += ux * dt
+        sy += uy * dt
+        sz += uz * dt
+        mag2 = sx * sx + sy * sy + sz * sz
+        if mag2 > crit * crit:
+            # truncate along the current direction to the limit (never reset to zero)
+            scale = crit / math.sqrt(mag2)
+            sx *= scale
+            sy *= scale
+            sz *= scale
+        return sx, sy, sz
+
+    @jit
+    def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
+                       s0, s1, s2, s3, s4, s5, s6, P):
+        """Forces of one touching contact (L < 2r). d = x_j − x_i, vr = v_j − v_i.
+
+        s0..s6: the contact's spring state (ξ_s[3], ξ_r[3], φ) before the step. Pure scalar in and
+        out, so that `contact_block` can evaluate many contacts side by side in SIMD lanes.
+        Returns (force on i [3], torque on i [3], torque on j [3], overlap δ, spring state after
+        [7]); the force on j is −(force on i).
+        """
+        inv = 1.0 / L
+        nx = dx * inv
+        ny = dy * inv
+        nz = dz * inv
+        delta = 2.0 * P[R] - L
+        arm = 0.5 * L
+        dt = P[DT]
+
+        # normal
+        vn = vrx * nx + vry * ny + vrz * nz
+        fn = normal_force(delta, vn, P)
+        fx = -fn * nx
+        fy = -fn * ny
+        fz = -fn * nz
+        tix = 0.0
+        tiy = 0.0
+        tiz = 0.0
+        tjx = 0.0
+        tjy = 0.0
+        tjz = 0.0
+
+        # sliding: slip of the contact point of j relative to that of i
+        if P[KS] > 0.0:
+            sx = wix + wjx
+            sy = wiy + wjy
+            sz = wiz + wjz
+            vtx = vrx - vn * nx - arm * (sy * nz - sz * ny)
+            vty = vry - vn * ny - arm * (sz * nx - sx * nz)
+            vtz = vrz - vn * nz - arm * (sx * ny - sy * nx)
+            s0, s1, s2 = spring_update(s0, s1, s2, nx, ny, nz, vtx, vty, vtz, dt, P[XS_C])
+            ftx = P[KS] * s0
+            fty = P[KS] * s1
+            ftz = P[KS] * s2
+            fx += ftx
+            fy += fty
+            fz += ftz
+            # τ_i = τ_j = (L/2) n × F_t,i
+            cx = arm * (ny * ftz - nz * fty)
+            cy = arm * (nz * ftx - nx * ftz)
+            cz = arm * (nx * fty - ny * ftx)
+            tix += cx
+            tiy += cy
+            tiz += cz
+            tjx += cx
+            tjy += cy
+            tjz += cz
+
+        # rolling: v_R = R_eff (ω_i − ω_j) × n; torque on i = R_eff n × (−k_r ξ_r)
+        if P[KR] > 0.0:
+            ox = wix - wjx
+            oy = wiy - wjy
+            oz = wiz - wjz
+            reff = P[REFF]
+            urx = reff * (oy * nz - oz * ny)
+            ury = reff * (oz * nx - ox * nz)
+            urz = reff * (ox * ny - oy * nx)
+            s3, s4, s5 = spring_update(s3, s4, s5, nx, ny, nz, urx, ury, urz, dt, P[XR_C])
+            k = -P[KR] * reff
+            cx = k * (ny * s5 - nz * s4)
+            cy = k * (nz * s3 - nx * s5)
+            cz = k * (nx * s4 - ny * s3)
+            tix += cx
+            tiy += cy
+            tiz += cz
+            tjx -= cx
+            tjy -= cy
+            tjz -= cz
+
+        # twisting: φ += (ω_i − ω_j)·n dt; torque on i = −k_t φ n
+        if P[KT] > 0.0:
+            s6 = min(max(s6 + ((wix - wjx) * nx + (wiy - wjy) * ny + (wiz - wjz) * nz) * dt,
+                         -P[PHI_C]), P[PHI_C])
+            k = -P[KT] * s6
+            tix += k * nx
+            tiy += k * ny
+            tiz += k * nz
+            tjx -= k * nx
+            tjy -= k * ny
+            tjz -= k * nz
+
+        return (fx, fy, fz, tix, tiy, tiz, tjx, tjy, tjz, delta, s0, s1, s2, s3, s4, s5, s6)
+
+    return normal_force, spring_update, contact_forces
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
-    """Rotate a stored spring into the tangent plane keeping its length, add u·dt, yield at crit."""
-    old2 = sx * sx + sy * sy + sz * sz
-    sn = sx * nx + sy * ny + sz * nz
-    sx -= sn * nx
-    sy -= sn * ny
-    sz -= sn * nz
-    new2 = sx * sx + sy * sy + sz * sz
-    if new2 > 0.0:
-        scale = math.sqrt(old2 / new2)
-        sx *= scale
-        sy *= scale
-        sz *= scale
-    sx += ux * dt
-    sy += uy * dt
-    sz += uz * dt
-    mag2 = sx * sx + sy * sy + sz * sz
-    if mag2 > crit * crit:
-        # truncate along the current direction to the limit (never reset to zero)
-        scale = crit / math.sqrt(mag2)
-        sx *= scale
-        sy *= scale
-        sz *= scale
-    return sx, sy, sz
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,
-                   s0, s1, s2, s3, s4, s5, s6, P):
-    """Forces of one touching contact (L < 2r). d = x_j − x_i, vr = v_j − v_i.
-
-    s0..s6: the contact's spring state (ξ_s[3], ξ_r[3], φ) before the step. Pure scalar in and
-    out, so that `contact_block` can evaluate many contacts side by side in SIMD lanes.
-    Returns (force on i [3], torque on i [3], torque on j [3], overlap δ, spring state after
-    [7]); the force on j is −(force on i).
-    """
-    inv = 1.0 / L
-    nx = dx * inv
-    ny = dy * inv
-    nz = dz * inv
-    delta = 2.0 * P[R] - L
-    arm = 0.5 * L
-    dt = P[DT]
-
-    # normal
-    vn = vrx * nx + vry * ny + vrz * nz
-    fn = normal_force(delta, vn, P)
-    fx = -fn * nx
-    fy = -fn * ny
-    fz = -fn * nz
-    tix = 0.0
-    tiy = 0.0
-    tiz = 0.0
-    tjx = 0.0
-    tjy = 0.0
-    tjz = 0.0
-
-    # sliding: slip of the contact point of j relative to that of i
-    if P[KS] > 0.0:
-        sx = wix + wjx
-        sy = wiy + wjy
-        sz = wiz + wjz
-        vtx = vrx - vn * nx - arm * (sy * nz - sz * ny)
-        vty = vry - vn * ny - arm * (sz * nx - sx * nz)
-        vtz = vrz - vn * nz - arm * (sx * ny - sy * nx)
-        s0, s1, s2 = spring_update(s0, s1, s2, nx, ny, nz, vtx, vty, vtz, dt, P[XS_C])
-        ftx = P[KS] * s0
-        fty = P[KS] * s1
-        ftz = P[KS] * s2
-        fx += ftx
-        fy += fty
-        fz += ftz
-        # τ_i = τ_j = (L/2) n × F_t,i
-        cx = arm * (ny * ftz - nz * fty)
-        cy = arm * (nz * ftx - nx * ftz)
-        cz = arm * (nx * fty - ny * ftx)
-        tix += cx
-        tiy += cy
-        tiz += cz
-        tjx += cx
-        tjy += cy
-        tjz += cz
-
-    # rolling: v_R = R_eff (ω_i − ω_j) × n; torque on i = R_eff n × (−k_r ξ_r)
-    if P[KR] > 0.0:
-        ox = wix - wjx
-        oy = wiy - wjy
-        oz = wiz - wjz
-        reff = P[REFF]
-        urx = reff * (oy * nz - oz * ny)
-        ury = reff * (oz * nx - ox * nz)
-        urz = reff * (ox * ny - oy * nx)
-        s3, s4, s5 = spring_update(s3, s4, s5, nx, ny, nz, urx, ury, urz, dt, P[XR_C])
-        k = -P[KR] * reff
-        cx = k * (ny * s5 - nz * s4)
-        cy = k * (nz * s3 - nx * s5)
-        cz = k * (nx * s4 - ny * s3)
-        tix += cx
-        tiy += cy
-        tiz += cz
-        tjx -= cx
-        tjy -= cy
-        tjz -= cz
-
-    # twisting: φ += (ω_i − ω_j)·n dt; torque on i = −k_t φ n
-    if P[KT] > 0.0:
-        s6 = min(max(s6 + ((wix - wjx) * nx + (wiy - wjy) * ny + (wiz - wjz) * nz) * dt,
-                     -P[PHI_C]), P[PHI_C])
-        k = -P[KT] * s6
-        tix += k * nx
-        tiy += k * ny
-        tiz += k * nz
-        tjx -= k * nx
-        tjy -= k * ny
-        tjz -= k * nz
-
-    return (fx, fy, fz, tix, tiy, tiz, tjx, tjy, tjz, delta, s0, s1, s2, s3, s4, s5, s6)
+# the CPU kernel's: inlined into contact_block, cached with it
+normal_force, spring_update, contact_forces = make_contact_functions(
+    njit(cache=True, inline="always", error_model="numpy"))
 
 
 # rows of the contact block's input (d = x_j − x_i, |d|², v_j − v_i, ω_i, ω_j, springs) and

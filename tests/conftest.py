@@ -13,6 +13,10 @@ from dustcollide.schemas import Material
 
 
 ROOT = Path(__file__).resolve().parent.parent
+# tests/gpu needs numba's CUDA target set up before numba is imported: tests/test_gpu.py runs it
+# in a process of its own (under the simulator, and on a card when there is one)
+collect_ignore = [] if (os.environ.get("NUMBA_ENABLE_CUDASIM") == "1"
+                        or os.environ.get("DUSTCOLLIDE_GPU_TESTS") == "1") else ["gpu"]
 
 
 @pytest.fixture(scope="session")

@@ -154,8 +154,9 @@ def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tm
     db = d / "dustcollide.sqlite"
     proc = subprocess.Popen([*CLI, "run", str(SMOKE), "--workers", "2", "--db", str(db)], cwd=d,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    # mid-campaign: some run running and at least two still pending (a few seconds of work left)
-    deadline = time.time() + 60
+    # mid-campaign: some run running and at most half of the six done (the driver marks the runs
+    # it hands to the pool as running, so there may be none pending)
+    deadline, counts = time.time() + 60, {}
     while time.time() < deadline:
         time.sleep(0.05)
         try:
@@ -164,8 +165,10 @@ def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tm
             con.close()
         except sqlite3.OperationalError:
             continue
-        if counts.get("running") and counts.get("pending", 0) >= 2:
+        if counts.get("running") and counts.get("done", 0) <= 3:
             break
+    else:
+        pytest.fail(f"never saw the campaign mid-way (last counts {counts})")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     con = sqlite3.connect(db)
