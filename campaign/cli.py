@@ -41,6 +41,11 @@ class Executor(str, Enum):
     slurm = "slurm"
 
 
+class Device(str, Enum):
+    cpu = "cpu"
+    cuda = "cuda"
+
+
 def _db(db: Optional[str]) -> str:
     return db or os.environ.get("DUSTCOLLIDE_DB") or "dustcollide.sqlite"
 
@@ -285,6 +290,27 @@ class Cluster:
 
 
 ThreadsOpt = typer.Option(1, "--threads", min=1, help="numba threads per run (local executor); workers × threads must not exceed the cores")
+DeviceOpt = typer.Option(Device.cpu, "--device", help="cpu, or cuda: runs in batches on this machine's GPU (kernel/gpu.py)")
+BatchOpt = typer.Option(None, "--batch", min=1, help="with --device cuda: runs per batch [default: as many as fit the GPU's memory, at most 72]")
+
+
+def _device(device, batch, executor, threads) -> dict:
+    """Check --device and --batch before anything is stored; the executor options they add."""
+    if device is Device.cpu:
+        if batch is not None:
+            raise UserError("--batch: a GPU option; expected --device cuda with it")
+        return {}
+    if threads > 1:
+        raise UserError(f"--threads {threads} with --device cuda: expected 1 (a GPU run uses no "
+                        f"numba threads)")
+    if executor is Executor.slurm:
+        raise UserError("--device cuda with --executor slurm: GPU jobs on Slurm are not available "
+                        "yet; expected --executor local on a machine with the GPU")
+    from dustcollide.kernel.gpu import unusable
+    why = unusable()
+    if why:
+        raise UserError(f"--device cuda: {why}")
+    return {"device": "cuda", "batch": batch}
 
 
 def _options(executor, workers, threads, partition, account, time, cpus, mem, parallelism, sbatch, wait):
@@ -319,9 +345,11 @@ def _execute(engine, db, workdir, campaigns, executor, workers, as_json, retry_l
              options=None, threads=1):
     from dustcollide.campaign.scheduler import execute
     progress = _Progress(not as_json)
+    options = dict(options or {})
+    gpu = {k: options.pop(k) for k in ("device", "batch") if k in options}
     try:
         counts = execute(engine, _workroot(db, workdir) / "aggregates", campaigns,
-                         executor.value, workers, retry_limit, progress, options, threads)
+                         executor.value, workers, retry_limit, progress, options, threads, **gpu)
     except KeyboardInterrupt:
         progress.stop()
         msg = ("interrupted: running runs keep their checkpoints; `dustcollide resume` finishes them"
@@ -408,7 +436,7 @@ def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optio
         executor: Executor = typer.Option(Executor.local, "--executor"),
         threads: int = ThreadsOpt, workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt,
         retry_limit: int = typer.Option(3, "--retry-limit", min=1, help="attempts per failed run"),
-        rename: Optional[str] = AsOpt,
+        rename: Optional[str] = AsOpt, device: Device = DeviceOpt, batch: Optional[int] = BatchOpt,
         partition: Optional[str] = Cluster.partition, account: Optional[str] = Cluster.account,
         time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
         mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
@@ -417,6 +445,7 @@ def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optio
     db = _db(db)
     options, threads = _options(executor, workers, threads, partition, account, time, cpus_per_run,
                                 mem_gb, array_parallelism, sbatch_arg, wait)
+    options = {**(options or {}), **_device(device, batch, executor, threads)}
     _preflight_run(spec, db, workdir, retry_limit, rename)
     cs, _, engine, _, _ = _plan(spec, db, workdir, rename, retry_limit=retry_limit)
     counts = _execute_rounds(engine, db, workdir, [cs.name], executor, workers, as_json,
@@ -463,6 +492,7 @@ def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers"
            campaign: Optional[str] = typer.Option(None, "--campaign"),
            retry_limit: int = typer.Option(3, "--retry-limit", min=1, help="attempts per failed run"),
            threads: int = ThreadsOpt, workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt,
+           device: Device = DeviceOpt, batch: Optional[int] = BatchOpt,
            partition: Optional[str] = Cluster.partition, account: Optional[str] = Cluster.account,
            time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
            mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
@@ -471,6 +501,7 @@ def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers"
     """Finish interrupted, pending and failed runs from their checkpoints."""
     options, threads = _options(executor, workers, threads, partition, account, time, cpus_per_run,
                                 mem_gb, array_parallelism, sbatch_arg, wait)
+    options = {**(options or {}), **_device(device, batch, executor, threads)}
     from dustcollide.campaign.db import Campaign, Run, open_database
     from sqlalchemy import select
     from sqlalchemy.orm import Session
@@ -817,7 +848,8 @@ class Target(str, Enum):
 @app.command()
 def pair(velocity: float = typer.Option(..., "--velocity", help="relative speed [m/s]"),
          target: Target = typer.Option(Target.grain, "--target"),
-         dt: float = typer.Option(50e-12, "--dt", help="time step [s]"), as_json: bool = JsonOpt):
+         dt: float = typer.Option(50e-12, "--dt", help="time step [s]"), as_json: bool = JsonOpt,
+         device: Device = typer.Option(Device.cpu, "--device", help="cpu, or cuda: two grains on the GPU path")):
     """Two grains head-on (or a grain on an immobile flat): stuck, restitution, contact time."""
     from dustcollide.kernel.integrate import check_time_step
     from dustcollide.kernel.pair import grain_flat, grain_grain
@@ -829,8 +861,15 @@ def pair(velocity: float = typer.Option(..., "--velocity", help="relative speed 
         check_time_step(m, dt)
     except ValueError as exc:
         raise UserError(f"--dt: {exc}") from None
-    res = (grain_flat if target is Target.flat else grain_grain)(m, velocity, dt=dt).as_dict()
+    if device is Device.cuda:
+        if target is Target.flat:
+            raise UserError("--device cuda: for --target grain; expected --device cpu with --target flat")
+        _device(device, None, Executor.local, 1)
+        res = grain_grain(m, velocity, dt=dt, device="cuda").as_dict()
+    else:
+        res = (grain_flat if target is Target.flat else grain_grain)(m, velocity, dt=dt).as_dict()
     res["target"] = target.value
+    res["device"] = device.value
     text = (f"v = {velocity:g} m/s on {target.value}: " +
             ("stuck" if res["stuck"] else f"bounced, restitution {res['restitution']:.4f}, "
                                           f"contact time {res['contact_time'] * 1e9:.2f} ns"))
@@ -853,6 +892,8 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
           duration: float = typer.Option(100e-6, "--duration",
                                          help="simulated time for --through-collision [s]"),
           segments: int = typer.Option(10, "--segments", min=1),
+          device: Device = DeviceOpt, batch: Optional[int] = typer.Option(
+              None, "--batch", min=1, help="with --device cuda: copies of the collision side by side [default: 1]"),
           as_json: bool = JsonOpt):
     """Kernel throughput in grain-steps per second (sph-sph at 10 m/s), optionally against LAMMPS;
     or, with --through-collision, over a whole collision until the fragments have spread."""
@@ -862,6 +903,21 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
     on = f"on {machine['cpu']}, {machine['cores']} cores"
     if peer not in (None, "lammps"):
         raise UserError(f"--peer {peer!r}: expected 'lammps'")
+    if device is Device.cuda:
+        if peer or through_collision:
+            raise UserError("--device cuda: times the benchmark collision alone; expected no --peer "
+                            "or --through-collision with it")
+        _device(device, batch, Executor.local, threads)
+        from dustcollide.kernel.bench import bench_gpu
+        res = bench_gpu(n_grains=grains, steps=steps, batch=batch or 1, repeats=repeats)
+        res["machine"] = machine
+        _emit(res, as_json, f"{res['device']} (host: {on})\n{res['batch']} run(s) of {res['grains_per_run']} "
+                            f"grains, {res['steps']} steps: {res['grain_steps_per_s']:.3g} grain-steps/s "
+                            f"(min {res['grain_steps_per_s_min']:.3g}, max {res['grain_steps_per_s_max']:.3g}); "
+                            f"{res['device_bytes_per_grain']:.0f} bytes of device memory per grain")
+        return
+    if batch is not None:
+        raise UserError("--batch: a GPU option; expected --device cuda with it")
     if through_collision:
         if peer:
             raise UserError("--peer: not available with --through-collision")

@@ -63,6 +63,74 @@ class LocalExecutor:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _run_batch(items, cache_dir):
+    from dustcollide.campaign.worker import run_batch
+    return run_batch(items, cache_dir)
+
+
+class _BatchHandle:
+    """One run of a GPU batch, for the driver: done once its outcome.json is written (the run
+    dropped out of the batch) or the batch is over."""
+
+    def __init__(self, workdir):
+        self.workdir, self.batch = str(workdir), None
+
+    def done(self):
+        return self.batch is not None and (self.batch.done() or (Path(self.workdir) / "outcome.json").exists())
+
+    def result(self):
+        from dustcollide.campaign.worker import RunFailed
+        outcome = Path(self.workdir) / "outcome.json"
+        if not self.batch.done() and outcome.exists():
+            return str(outcome)
+        got = self.batch.result().get(self.workdir)  # raises what the batch raised
+        if got is None or not got.endswith("outcome.json"):
+            raise RunFailed(got or "the batch ended without this run")
+        return got
+
+
+class CudaExecutor:
+    """Runs in batches of up to `batch` on this machine's GPU (kernel/gpu.py), one batch at a
+    time in a worker process of its own. The driver claims a batch's runs only when no batch is
+    running (free_slots), submits them, then flush() starts them together."""
+
+    detached = False
+    poll_s = 0.2
+
+    def __init__(self, batch: int):
+        self.batch = max(1, int(batch))
+        self.pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
+                                           initializer=_die_with_parent)
+        self.queued, self.current = [], None
+
+    def free_slots(self, outstanding: int) -> int:
+        if self.current is not None and not self.current.done():
+            return 0
+        return self.batch - outstanding  # the queued runs are outstanding already
+
+    def submit(self, spec_json, workdir, cache_dir, threads):
+        handle = _BatchHandle(workdir)
+        self.queued.append((spec_json, str(workdir), str(cache_dir), handle))
+        return handle
+
+    def flush(self):
+        if not self.queued:
+            return
+        items = [(spec, wd) for spec, wd, _, _ in self.queued]
+        self.current = self.pool.submit(_run_batch, items, self.queued[0][2])
+        for *_, handle in self.queued:
+            handle.batch = self.current
+        self.queued = []
+
+    def stop(self):
+        for p in list(getattr(self.pool, "_processes", {}).values()):
+            p.kill()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+    def close(self):
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
 # ----------------------------------------------------------------------------------------- Slurm
 
 SLURM_OWNER = "slurm:"
@@ -328,7 +396,10 @@ def slurm_job_error(workdir, job_id) -> str | None:
     return None
 
 
-def make_executor(kind: str, workers: int, threads: int, **options):
+def make_executor(kind: str, workers: int, threads: int, device: str = "cpu", batch: int = 1,
+                  **options):
+    if kind == "local" and device == "cuda":
+        return CudaExecutor(batch)
     if kind == "local":
         return LocalExecutor(workers, threads)
     if kind == "slurm":

@@ -184,13 +184,15 @@ def runnable(engine, campaigns=None, retry_limit=RETRY_LIMIT):
 
 
 def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1,
-            retry_limit=RETRY_LIMIT, progress=None, executor_options=None, threads=1) -> dict:
+            retry_limit=RETRY_LIMIT, progress=None, executor_options=None, threads=1,
+            device="cpu", batch=None) -> dict:
     """Run everything runnable; returns counts {'done', 'failed', 'interrupted'} (with Slurm also
     'submitted': the jobs submitted, and 'waiting': those left to the cluster when not waiting).
 
     executor="slurm": executor_options go to campaign.executors.SlurmExecutor (partition, account,
     time, cpus_per_run, mem_gb, array_parallelism, sbatch_args, wait, ...). With wait=False the
-    driver returns once the jobs are submitted; `status` or `resume` ingests them later."""
+    driver returns once the jobs are submitted; `status` or `resume` ingests them later.
+    device="cuda": batches of `batch` runs on this machine's GPU (None: as many as fit its memory)."""
     counts = {"done": 0, "failed": 0, "interrupted": 0}
     if executor == "slurm":
         counts.update(submitted=0, waiting=0)
@@ -215,7 +217,11 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
     cores = os.cpu_count() or 1
     threads = max(1, min(int(threads), cores))  # numba threads per run
     options = dict(executor_options or {})
-    pool = make_executor(executor, workers, threads, **options)
+    if device == "cuda" and batch is None:
+        from dustcollide.kernel.gpu import default_batch
+        from dustcollide.schemas.campaign import RunSpec
+        batch = default_batch(max(sum(RunSpec.model_validate_json(r.spec_json).n_grains) for r in pending))
+    pool = make_executor(executor, workers, threads, device=device, batch=batch or 1, **options)
     wait = getattr(pool, "wait", True)
     poll_s = getattr(pool, "poll_s", 0.05)
     futures = {}
@@ -236,20 +242,23 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
             counts["submitted"] = len(handles)
         queue = [] if hasattr(pool, "submit_batch") else list(pending)
 
+        slots = getattr(pool, "free_slots", lambda outstanding: max(1, workers) - outstanding)
+
         def top_up():
-            """Local workers: claim a run only when a worker is free, so `running` means running
-            and a second driver on the same database shares the rest."""
-            while queue and len(futures) < max(1, workers):
+            """Local workers (or a GPU batch): claim a run only when a worker (a batch) is free,
+            so `running` means running and a second driver on the same database shares the rest."""
+            while queue and slots(len(futures)) > 0:
                 r = queue.pop(0)
                 if _claim(engine, r.id, r.status):  # else another driver took it
                     futures[pool.submit(r.spec_json, r.workdir, str(cache_dir), threads)] = r
+            getattr(pool, "flush", lambda: None)()  # a GPU batch starts with all its runs
 
         top_up()
         if not wait:
             counts["waiting"] = len(futures)
             futures = {}
         renewed = time.monotonic()
-        while futures:
+        while futures or queue:  # a GPU batch may still be closing while its runs are done
             done = _wait_any(list(futures), PROGRESS_S if progress else HEARTBEAT_S, poll_s)
             if time.monotonic() - renewed >= HEARTBEAT_S or done:
                 _renew(engine, [r.id for r in futures.values()])

@@ -120,65 +120,152 @@ def setup_collision(spec: RunSpec, cache_dir, threads=1):
     return x, v, origin, reports
 
 
+class RunLog:
+    """One run's bookkeeping around the kernel that integrates it (the CPU's Simulation, or a
+    run of a GPU batch, kernel.gpu.BatchRun): its time series, early stop, checkpoints, progress
+    file and outcome. The kernel is read through .x, .v, .n, .step, .time, .max_overlap,
+    contact_pairs(), kinetic_energy(), save_checkpoint() and load_checkpoint()."""
+
+    def __init__(self, spec: RunSpec, spec_json: str, workdir, cache_dir, threads=1):
+        self.spec, self.wd = spec, Path(workdir)
+        self.wd.mkdir(parents=True, exist_ok=True)
+        if not (self.wd / "spec.json").exists():
+            write_atomic(self.wd / "spec.json", spec_json)
+        control = spec.run
+        self.total = control.total_steps
+        self.out_every = control.steps(control.output_interval)
+        self.ck_every = control.steps(control.checkpoint_interval)
+        write_progress(self.wd, "setup", 0, self.total, 0.0, time.time(), 0)
+        self.x, self.v, self.origin, self.reports = setup_collision(spec, cache_dir, threads)
+        # the time series (and so the early stop) counts fragments of grains in contact, L < 2r,
+        # whatever the analysis says: the analysis reads the final state alone (see `reanalyse`)
+        self.connect = 2 * spec.material.radius
+        self.ckpt, self.ts_path = self.wd / "checkpoint.npz", self.wd / "timeseries.json"
+        self.early = self.done = False
+
+    def start(self, sim) -> None:
+        """The kernel holds the initial state: go on from the checkpoint where there is one."""
+        if self.ckpt.exists():
+            try:
+                sim.load_checkpoint(self.ckpt)
+                self.rows = [r for r in json.loads(self.ts_path.read_text()) if r["step"] <= sim.step]
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+                raise RunFailed(f"{self.ckpt}: corrupted checkpoint ({exc})") from None
+        else:
+            self.rows = [_row(sim, self.connect)]
+        self.t0, self.step0, self.started = time.perf_counter(), sim.step, time.time()
+        self.done = sim.step >= self.total
+        write_progress(self.wd, "colliding", sim.step, self.total, sim.time, self.started, self.step0)
+
+    def target(self, step: int) -> int:
+        """The next step at which the run is looked at (a time-series row)."""
+        return min(self.total, (step // self.out_every + 1) * self.out_every)
+
+    def record(self, sim) -> bool:
+        """At a target step: the row, the early stop, the checkpoint. True once the run is over."""
+        self.rows.append(_row(sim, self.connect))
+        write_progress(self.wd, "colliding", sim.step, self.total, sim.time, self.started, self.step0)
+        control = self.spec.run
+        if control.early_stop.enabled and _settled(self.rows, control.early_stop.window):
+            self.early = self.done = True
+            return True
+        if sim.step % self.ck_every == 0 and sim.step < self.total:
+            # time series first: a kill between the two leaves rows that resume discards
+            write_atomic(self.ts_path, json.dumps(self.rows))
+            sim.save_checkpoint(self.ckpt)
+        self.done = sim.step >= self.total
+        return self.done
+
+    def finish(self, sim, kernel: dict) -> str:
+        """The outcome from the final state; `kernel`: what integrated it, for the provenance."""
+        wall = time.perf_counter() - self.t0
+        spec = self.spec
+        outcome = RunOutcome(
+            key=spec.key, **analyse(spec, sim.x, sim.v, self.origin), timeseries=self.rows,
+            steps=sim.step, simulated_time=sim.time, early_stopped=self.early,
+            max_overlap=sim.max_overlap, wall_s=wall,
+            grain_steps_per_s=sim.n * (sim.step - self.step0) / wall if wall > 0 else 0.0,
+            aggregates=self.reports, provenance={**provenance(), "seeds": list(spec.seeds), **kernel})
+        _write_result(self.wd, sim.x, sim.v, self.origin, outcome)
+        return str(self.wd / "outcome.json")
+
+
+def _finished(workdir) -> str | None:
+    path = Path(workdir) / "outcome.json"
+    if path.exists():
+        read_outcome(path)
+        return str(path)
+    return None
+
+
 def run_one(spec_json: str, workdir: str, cache_dir: str, threads: int = 1) -> str:
-    """Run (or finish) one run; returns the path of its outcome.json."""
+    """Run (or finish) one run on the CPU; returns the path of its outcome.json."""
     spec = RunSpec.model_validate_json(spec_json)
-    wd = Path(workdir)
-    wd.mkdir(parents=True, exist_ok=True)
-    outcome_path = wd / "outcome.json"
-    if outcome_path.exists():
-        read_outcome(outcome_path)
-        return str(outcome_path)
-    spec_path = wd / "spec.json"
-    if not spec_path.exists():
-        write_atomic(spec_path, spec_json)
-    material, control = spec.material, spec.run
-    started = time.time()
-    write_progress(wd, "setup", 0, control.total_steps, 0.0, started, 0)
-    x, v, origin, reports = setup_collision(spec, cache_dir, threads)
-    sim = Simulation(material, x, v, dt=control.dt, skin=control.skin, threads=threads)
-    # the time series (and so the early stop) counts fragments of grains in contact, L < 2r,
-    # whatever the analysis says: the analysis reads the final state alone (see `reanalyse`)
-    connect = 2 * material.radius
-    ckpt, ts_path = wd / "checkpoint.npz", wd / "timeseries.json"
-    if ckpt.exists():
-        try:
-            sim.load_checkpoint(ckpt)
-            rows = [r for r in json.loads(ts_path.read_text()) if r["step"] <= sim.step]
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-            raise RunFailed(f"{ckpt}: corrupted checkpoint ({exc})") from None
-    else:
-        rows = [_row(sim, connect)]
-    total = control.total_steps
-    out_every, ck_every = control.steps(control.output_interval), control.steps(control.checkpoint_interval)
-    early = False
-    t0, step0 = time.perf_counter(), sim.step
-    started = time.time()
-    write_progress(wd, "colliding", sim.step, total, sim.time, started, step0)
+    done = _finished(workdir)
+    if done:
+        return done
+    log = RunLog(spec, spec_json, workdir, cache_dir, threads)
+    sim = Simulation(spec.material, log.x, log.v, dt=spec.run.dt, skin=spec.run.skin, threads=threads)
+    log.start(sim)
     try:
-        while sim.step < total:
-            target = min(total, (sim.step // out_every + 1) * out_every)
-            sim.run(target - sim.step)
-            rows.append(_row(sim, connect))
-            write_progress(wd, "colliding", sim.step, total, sim.time, started, step0)
-            if control.early_stop.enabled and _settled(rows, control.early_stop.window):
-                early = True
-                break
-            if sim.step % ck_every == 0 and sim.step < total:
-                # time series first: a kill between the two leaves rows that resume discards
-                write_atomic(ts_path, json.dumps(rows))
-                sim.save_checkpoint(ckpt)
+        while not log.done:
+            sim.run(log.target(sim.step) - sim.step)
+            log.record(sim)
     except NumericalFailure as exc:
         raise RunFailed(f"numerical failure: {exc}") from None
-    wall = time.perf_counter() - t0
-    outcome = RunOutcome(
-        key=spec.key, **analyse(spec, sim.x, sim.v, origin), timeseries=rows, steps=sim.step,
-        simulated_time=sim.time, early_stopped=early, max_overlap=sim.max_overlap, wall_s=wall,
-        grain_steps_per_s=sim.n * (sim.step - step0) / wall if wall > 0 else 0.0,
-        aggregates=reports, provenance={**provenance(), "seeds": list(spec.seeds),
-                                        "threads": threads})
-    _write_result(wd, sim.x, sim.v, origin, outcome)
-    return str(outcome_path)
+    return log.finish(sim, {"threads": threads})
+
+
+def run_batch(items, cache_dir: str) -> dict:
+    """Run (or finish) several runs side by side on the GPU (kernel.gpu): items are
+    (spec_json, workdir) pairs, all of one time step and skin. A run drops out of the batch as
+    soon as it is over (its outcome.json written) or fails; the others go on. Returns
+    {workdir: outcome path, or the RunFailed message of a run that failed}."""
+    from dustcollide.kernel.gpu import BatchRun, BatchSimulation, device_name
+    results, logs = {}, []
+    for spec_json, wd in items:
+        spec = RunSpec.model_validate_json(spec_json)
+        done = _finished(wd)
+        if done:
+            results[str(wd)] = done
+        else:
+            logs.append(RunLog(spec, spec_json, wd, cache_dir))
+    if not logs:
+        return results
+    controls = {(log.spec.run.dt, log.spec.run.skin) for log in logs}
+    if len(controls) > 1:
+        raise ValueError(f"run_batch: runs of one batch need one time step and skin, got {sorted(controls)}")
+    (dt, skin), = controls
+    batch = BatchSimulation([(log.spec.material, log.x, log.v, None) for log in logs], dt=dt, skin=skin)
+    views = [BatchRun(batch, r) for r in range(len(logs))]
+    live = []
+    for r, (log, view) in enumerate(zip(logs, views)):
+        try:
+            log.start(view)
+        except RunFailed as exc:
+            results[str(log.wd)] = str(exc)
+            batch.drop(r)
+            continue
+        if log.done:
+            results[str(log.wd)] = log.finish(view, {"device": device_name(), "batch": len(logs)})
+            batch.drop(r)
+        else:
+            live.append(r)
+    kernel = {"device": device_name(), "batch": len(logs)}
+    while live:
+        targets = {r: logs[r].target(views[r].step) for r in live}
+        batch.run(min(targets[r] - views[r].step for r in live))
+        for r in list(live):
+            log, view = logs[r], views[r]
+            if r in batch.failed:
+                results[str(log.wd)] = f"numerical failure: {batch.failed[r]}"
+                live.remove(r)
+            elif view.step == targets[r]:
+                if log.record(view):
+                    results[str(log.wd)] = log.finish(view, kernel)
+                    batch.drop(r)
+                    live.remove(r)
+    return results
 
 
 def analyse(spec: RunSpec, x, v, origin) -> dict:

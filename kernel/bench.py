@@ -333,3 +333,34 @@ def bench_through_collision(n_grains=300, velocity=15.0, duration=100e-6, segmen
             "grain_steps_per_s": statistics.median(rates), "grain_steps_per_s_min": min(rates),
             "grain_steps_per_s_max": max(rates), "flatness": min(rates) / max(rates),
             "normalised_flatness": min(norm) / max(norm)}
+
+
+def bench_gpu(n_grains=20000, steps=200, batch=1, repeats=3, seed=1) -> dict:
+    """Grain-steps per second of `batch` copies of the benchmark collision side by side on the
+    GPU (kernel/gpu.py), each of 2 × n_grains grains; device memory per grain from the arrays."""
+    from dustcollide.kernel.gpu import BatchSimulation, device_name
+    n_grains, steps, batch, repeats = int(n_grains), int(steps), int(batch), int(repeats)
+    if min(n_grains, steps, batch, repeats) < 1:
+        raise ValueError(f"bench: n_grains={n_grains}, steps={steps}, batch={batch}, "
+                         f"repeats={repeats}: expected positive integers")
+    m = Material()
+    x, v = collision_state(n_grains, seed, m)
+    t0 = time.perf_counter()
+    sim = BatchSimulation([(m, x, v, None)] * batch, dt=DT, skin=SKIN)
+    sim.run(1)  # compiles the kernels
+    setup_s = time.perf_counter() - t0
+    seconds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim.run(steps)
+        seconds.append(time.perf_counter() - t0)
+    n = sim.n
+    device_bytes = sum(a.nbytes for a in (sim.x, sim.v, sim.w, sim.f, sim.t, sim.nbr, sim.count,
+                                          sim.springs, sim.touch, sim.run_of))
+    med, lo, hi = _stats(seconds, n * steps)
+    return {"device": device_name(), "batch": batch, "grains": n, "grains_per_run": len(x),
+            "steps": steps, "repeats": repeats, "timing": "consecutive runs of one batch",
+            "grain_steps_per_s": med, "grain_steps_per_s_min": lo, "grain_steps_per_s_max": hi,
+            "seconds": seconds, "rebuilds": int(sim.rebuilds), "neighbour_capacity": int(sim.cap),
+            "device_bytes_per_grain": device_bytes / n, "setup_s": setup_s,
+            "kinetic_energy_run_0": sim.kinetic_energy(0)}

@@ -30,7 +30,8 @@ from dustcollide.kernel.files import atomic_file
 from dustcollide.kernel.neighbors import build_neighbors
 
 N_SPRING = 7  # ξ_s[3], ξ_r[3], φ (as kernel/integrate.py)
-THREADS = 128  # threads per block
+# threads per block; the simulator runs each thread of a block as a Python thread, so fewer there
+THREADS = 32 if os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1" else 128
 _SIGN = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.0, 1.0)  # the mirror entry's history: −ξ_s, ξ_r, φ
 
 _, _, contact_forces = make_contact_functions(cuda.jit(device=True, inline=True))
@@ -39,6 +40,36 @@ _, _, contact_forces = make_contact_functions(cuda.jit(device=True, inline=True)
 def simulator() -> bool:
     """True under numba's CUDA simulator (NUMBA_ENABLE_CUDASIM=1): exact IEEE arithmetic, no FMA."""
     return os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1"
+
+
+BYTES_PER_GRAIN = 2048  # device memory a grain may take, transients of a rebuild included
+MAX_BATCH = 72          # the paper's campaign: 8 geometries × 9 velocities
+
+
+def unusable() -> str | None:
+    """Why --device cuda cannot run here (a missing package, driver or device), or None."""
+    try:
+        import numba_cuda  # noqa: F401  (numba's own numba.cuda is deprecated and lacks the toolkit wheels)
+    except ImportError:
+        return "the package numba-cuda is not installed (pip install 'dustcollide[cuda]')"
+    if simulator():
+        return None
+    try:
+        if not cuda.is_available():
+            return "numba-cuda finds no usable CUDA driver or GPU on this machine"
+        cuda.get_current_device()
+    except Exception as exc:  # the driver's own words
+        return f"CUDA is not usable here: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+    return None
+
+
+def default_batch(grains_per_run: int) -> int:
+    """Runs per batch that fit 70 % of the GPU's free memory (at most MAX_BATCH; 8 under the
+    simulator, whose speed is the limit there)."""
+    if simulator():
+        return 8
+    free = cuda.current_context().get_memory_info()[0]
+    return int(max(1, min(MAX_BATCH, 0.7 * free // (BYTES_PER_GRAIN * max(1, grains_per_run)))))
 
 
 def device_name() -> str:
@@ -242,6 +273,7 @@ class BatchSimulation:
         self.rebuilds = 0
         self.cap = 0
         self.nbr = self.count = self.springs = self.touch = None
+        self._cache = {}
         self._rebuild(carry=False)
         self._forces(update=0)  # as LAMMPS does, before the first step
 
@@ -253,7 +285,8 @@ class BatchSimulation:
         return (max(1, -(-(self.n if n is None else n) // THREADS)), THREADS)
 
     def _rebuild(self, carry=True):
-        x = self.x.copy_to_host()
+        x = self._host("x")
+        self._cache = {}
         n = self.n
         # capacity: the most partners any grain has, rounded up to a multiple of 4
         halves = []
@@ -283,13 +316,22 @@ class BatchSimulation:
         self.rebuilds += 1
 
     def _forces(self, update=1):
+        self._cache = {}
         _forces[self._grid()](self.x, self.v, self.w, self.d_P, self.run_of, self.active, self.nbr,
                               self.count, self.springs, self.touch, self.f, self.t, self.maxdelta,
                               np.int64(update))
 
     def _kick(self, kicks, drift):
+        self._cache = {}
         _kick_drift[self._grid()](self.x, self.v, self.w, self.f, self.t, self.d_P, self.run_of,
                                   self.active, np.int64(kicks), np.int64(drift), self.v2max)
+
+    def _host(self, name):
+        """A host copy of device array `name`, kept until the state changes (one copy serves
+        every run's view of the same moment)."""
+        if name not in self._cache:
+            self._cache[name] = getattr(self, name).copy_to_host()
+        return self._cache[name]
 
     def _set_active(self):
         self.active = cuda.to_device(self.active_host)
@@ -309,7 +351,7 @@ class BatchSimulation:
             self._kick(1 if s == 0 else 2, 1)
             self.travel += math.sqrt(self.v2max.copy_to_host()[0]) * self.dt
             if self.travel > half_skin:
-                x = self.x.copy_to_host()
+                x = self._host("x")
                 for r in np.flatnonzero(self.active_host):
                     if not np.isfinite(x[:, self.offset[r]:self.offset[r + 1]]).all():
                         self._fail(r, "non-finite grain positions", self.steps[r] + 1)
@@ -339,8 +381,7 @@ class BatchSimulation:
     def state(self, r):
         """(x, v, w, f, t) of run r as (N_r, 3) host arrays."""
         sl = slice(self.offset[r], self.offset[r + 1])
-        return tuple(np.ascontiguousarray(a.copy_to_host()[:, sl].T)
-                     for a in (self.x, self.v, self.w, self.f, self.t))
+        return tuple(np.ascontiguousarray(self._host(a)[:, sl].T) for a in ("x", "v", "w", "f", "t"))
 
     def time(self, r) -> float:
         return self.steps[r] * self.dt
@@ -354,9 +395,9 @@ class BatchSimulation:
         """(i, j) of run r's touching contacts, i < j (local indices), as of the last force
         evaluation, and their history (from i's entry, the CPU kernel's view)."""
         a, b = self.offset[r], self.offset[r + 1]
-        nbr = self.nbr.copy_to_host()[:, a:b]
-        touch = self.touch.copy_to_host()[:, a:b].astype(bool)
-        springs = self.springs.copy_to_host()[:, :, a:b]
+        nbr = self._host("nbr")[:, a:b]
+        touch = self._host("touch")[:, a:b].astype(bool)
+        springs = self._host("springs")[:, :, a:b]
         k, g = np.nonzero(touch & (nbr > np.arange(a, b)[None, :]))
         order = np.lexsort((nbr[k, g], g))
         k, g = k[order], g[order]
@@ -381,14 +422,14 @@ class BatchSimulation:
             self.max_overlap[r] = float(z["max_overlap"])
             ci, cj, cs = z["contact_i"], z["contact_j"], z["springs"]
         for name, arr in arrays.items():
-            dev = getattr(self, name)
-            host = dev.copy_to_host()
+            host = self._host(name).copy()
             host[:, a:b] = arr.T
-            dev.copy_to_device(host)
+            getattr(self, name).copy_to_device(host)
+        self._cache = {}
         self._rebuild(carry=True)
         # the saved pairs' history onto both of their entries (the mirror onto j's)
-        nbr, count = self.nbr.copy_to_host(), self.count.copy_to_host()
-        springs = self.springs.copy_to_host()
+        nbr, count = self._host("nbr"), self._host("count")
+        springs = self._host("springs").copy()
         springs[:, :, a:b] = 0.0
         sign = np.array(_SIGN)
         for (i, j, s) in zip(ci + a, cj + a, cs):
@@ -399,7 +440,54 @@ class BatchSimulation:
                     springs[:, k, g] = s if mirror > 0 else s * sign
         self.springs.copy_to_device(springs)
         # which pairs touch (scratch forces: the saved f, t are the ones to integrate with)
-        f, t = self.f.copy_to_host(), self.t.copy_to_host()
+        f, t = self._host("f"), self._host("t")
         self._forces(update=0)
         self.f.copy_to_device(f)
         self.t.copy_to_device(t)
+
+
+class BatchRun:
+    """Run r of a batch seen as one kernel.integrate.Simulation is (what campaign.worker reads)."""
+
+    def __init__(self, batch: BatchSimulation, r: int):
+        self.batch, self.r = batch, r
+
+    @property
+    def n(self):
+        return int(self.batch.offset[self.r + 1] - self.batch.offset[self.r])
+
+    @property
+    def step(self):
+        return int(self.batch.steps[self.r])
+
+    @property
+    def time(self):
+        return self.batch.time(self.r)
+
+    @property
+    def x(self):
+        return self.batch.state(self.r)[0]
+
+    @property
+    def v(self):
+        return self.batch.state(self.r)[1]
+
+    @property
+    def max_overlap(self):
+        return float(self.batch.max_overlap[self.r])
+
+    def contact_pairs(self):
+        return self.batch.contact_pairs(self.r)[:2]
+
+    def kinetic_energy(self):
+        return self.batch.kinetic_energy(self.r)
+
+    def save_checkpoint(self, path):
+        self.batch.save_checkpoint(self.r, path)
+
+    def load_checkpoint(self, path):
+        self.batch.load_checkpoint(self.r, path)
+
+    def run(self, nsteps):
+        """Advance the whole batch (for a batch of this one run: the run)."""
+        self.batch.run(nsteps)

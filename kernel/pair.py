@@ -31,13 +31,18 @@ class PairResult:
 
 
 def grain_grain(material, velocity: float, dt: float = 50e-12, gap: float = 1e-10,
-                threads: int = 1) -> PairResult:
-    """Two grains head-on at relative speed `velocity`, no spin, integrated by the kernel."""
+                threads: int = 1, device: str = "cpu") -> PairResult:
+    """Two grains head-on at relative speed `velocity`, no spin, integrated by the kernel
+    (device "cuda": by the GPU path, kernel/gpu.py)."""
     r = material.radius
     L0 = 2 * r + gap
     x = np.array([[-L0 / 2, 0.0, 0.0], [L0 / 2, 0.0, 0.0]])
     v = np.array([[velocity / 2, 0.0, 0.0], [-velocity / 2, 0.0, 0.0]])
-    sim = Simulation(material, x, v, dt=dt, threads=threads)
+    if device == "cuda":
+        from dustcollide.kernel.gpu import BatchRun, BatchSimulation
+        sim = BatchRun(BatchSimulation([(material, x, v, None)], dt=dt), 0)
+    else:
+        sim = Simulation(material, x, v, dt=dt, threads=threads)
     touched_at = None
     chunk = 4
     max_steps = int((gap / max(velocity, 1e-3) + CAPTURE_TIME) / dt) + 10 * chunk

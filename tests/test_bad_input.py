@@ -3,6 +3,7 @@ stderr that names the field (dotted path) or the file and what was expected, not
 with --json, no traceback, and leaves an existing database byte-identical."""
 import copy
 import json
+import os
 import shutil
 import sqlite3
 import subprocess
@@ -255,6 +256,14 @@ COMMANDS = [
     ("export-unknown-key", ["export", "nosuchkey", "--format", "extxyz", "--db", "DB"],
      ["export: no run with key 'nosuchkey'"]),
     ("export-unknown-format", ["export", "abc", "--format", "pdb", "--db", "DB"], ["--format"]),
+    ("run-zero-batch", ["run", SMOKE, "--device", "cuda", "--batch", "0", "--db", "DB"], ["--batch"]),
+    ("run-unknown-device", ["run", SMOKE, "--device", "tpu", "--db", "DB"], ["--device"]),
+    ("run-cuda-with-threads", ["run", SMOKE, "--device", "cuda", "--threads", "2", "--db", "DB"],
+     ["--threads 2 with --device cuda: expected 1"]),
+    ("resume-batch-without-cuda", ["resume", "--batch", "4", "--db", "DB"],
+     ["--batch: a GPU option; expected --device cuda with it"]),
+    ("run-cuda-on-slurm", ["run", SMOKE, "--device", "cuda", "--executor", "slurm", "--db", "DB"],
+     ["--device cuda with --executor slurm"]),
 ]
 
 
@@ -406,3 +415,21 @@ def test_corrupted_run_folder(ran, broken_run, command, corrupt, fragments):
     assert {p.name: p.read_bytes() for p in broken_run.iterdir()} == files
     status = json.loads(cli("status", "--json", "--db", ran, cwd=ran.parent).stdout)
     assert status["campaigns"]["smoke"]["pending"] == 1
+
+
+def test_cuda_without_a_gpu_says_what_is_missing(planned, tmp_path):
+    """No GPU here (and no simulator): one line naming what is missing, nothing stored."""
+    import subprocess, sys
+    probe = subprocess.run([sys.executable, "-c", "from numba import cuda; print(cuda.is_available())"],
+                           capture_output=True, text=True, env={k: v for k, v in os.environ.items()
+                                                                if k != "NUMBA_ENABLE_CUDASIM"})
+    if probe.stdout.strip() == "True":
+        pytest.skip("this machine has a GPU")
+    before = snapshot(planned)
+    res = cli("run", SMOKE, "--device", "cuda", "--db", planned, cwd=tmp_path)
+    try:
+        import numba_cuda  # noqa: F401
+        assert_bad_input(res, "--device cuda: numba-cuda finds no usable CUDA driver or GPU")
+    except ImportError:
+        assert_bad_input(res, "--device cuda: the package numba-cuda is not installed")
+    assert_unchanged(planned, before)

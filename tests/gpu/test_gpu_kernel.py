@@ -118,3 +118,13 @@ def test_checkpoints_move_between_the_kernels(tmp_path):
     assert back.step == 40
     for a, b in zip((back.x, back.v, back.w, back.f, back.t), (ref.x, ref.v, ref.w, ref.f, ref.t)):
         same(a, b, 1e-12)
+
+
+def test_pair_restitution_equals_the_cpu():
+    from dustcollide.kernel.pair import grain_grain
+    for v in (0.5, 3.0):
+        a, b = grain_grain(MAT, v, device="cuda"), grain_grain(MAT, v)
+        assert a.stuck == b.stuck
+        assert a.restitution == pytest.approx(b.restitution, rel=1e-9, abs=1e-12)
+        if EXACT:
+            assert (a.restitution, a.contact_time) == (b.restitution, b.contact_time)
