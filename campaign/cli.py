@@ -909,7 +909,10 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
                             "or --through-collision with it")
         _device(device, batch, Executor.local, threads)
         from dustcollide.kernel.bench import bench_gpu
-        res = bench_gpu(n_grains=grains, steps=steps, batch=batch or 1, repeats=repeats)
+        try:
+            res = bench_gpu(n_grains=grains, steps=steps, batch=batch or 1, repeats=repeats)
+        except RuntimeError as exc:
+            raise UserError(f"bench: {exc}") from None
         res["machine"] = machine
         _emit(res, as_json, f"{res['device']} (host: {on})\n{res['batch']} run(s) of {res['grains_per_run']} "
                             f"grains, {res['steps']} steps: {res['grain_steps_per_s']:.3g} grain-steps/s "

@@ -1,4 +1,4 @@
-"""The batched CUDA kernel against the CPU kernel (docs/model.md §9).
+"""The batched CUDA kernel against the CPU kernel (docs/performance.md, the GPU path).
 
 Run by tests/test_gpu.py in a subprocess: under numba's CUDA simulator (NUMBA_ENABLE_CUDASIM=1)
 the arithmetic is the CPU's IEEE arithmetic without FMA contraction, so the GPU path must give
