@@ -63,6 +63,11 @@ class LocalExecutor:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _control(spec_json):
+    run = json.loads(spec_json)["run"]
+    return run["dt"], run["skin"]
+
+
 def _run_batch(items, cache_dir):
     from dustcollide.campaign.worker import run_batch
     return run_batch(items, cache_dir)
@@ -73,7 +78,7 @@ class _BatchHandle:
     dropped out of the batch) or the batch is over."""
 
     def __init__(self, workdir):
-        self.workdir, self.batch = str(workdir), None
+        self.workdir, self.batch = str(Path(workdir)), None  # as run_batch's keys
 
     def done(self):
         return self.batch is not None and (self.batch.done() or (Path(self.workdir) / "outcome.json").exists())
@@ -81,7 +86,7 @@ class _BatchHandle:
     def result(self):
         from dustcollide.campaign.worker import RunFailed
         outcome = Path(self.workdir) / "outcome.json"
-        if not self.batch.done() and outcome.exists():
+        if outcome.exists():  # finished, whatever became of the batch after it
             return str(outcome)
         got = self.batch.result().get(self.workdir)  # raises what the batch raised
         if got is None or not got.endswith("outcome.json"):
@@ -99,8 +104,9 @@ class CudaExecutor:
 
     def __init__(self, batch: int):
         self.batch = max(1, int(batch))
+        # a fresh process per batch: a CUDA error leaves its context unusable, not the next batch's
         self.pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
-                                           initializer=_die_with_parent)
+                                           initializer=_die_with_parent, max_tasks_per_child=1)
         self.queued, self.current = [], None
 
     def free_slots(self, outstanding: int) -> int:
@@ -114,13 +120,22 @@ class CudaExecutor:
         return handle
 
     def flush(self):
-        if not self.queued:
+        """Start a batch of the queued runs that share the first one's time step and skin (the
+        others wait for the next batch)."""
+        if not self.queued or (self.current is not None and not self.current.done()):
             return
-        items = [(spec, wd) for spec, wd, _, _ in self.queued]
-        self.current = self.pool.submit(_run_batch, items, self.queued[0][2])
-        for *_, handle in self.queued:
+        control = _control(self.queued[0][0])
+        now = [q for q in self.queued if _control(q[0]) == control]
+        self.queued = [q for q in self.queued if _control(q[0]) != control]
+        try:
+            self.current = self.pool.submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
+        except cf.process.BrokenProcessPool as exc:  # the worker died: these runs fail, the driver goes on
+            self.current = cf.Future()
+            self.current.set_exception(RuntimeError(f"GPU worker process lost: {exc}"))
+            self.pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
+                                               initializer=_die_with_parent, max_tasks_per_child=1)
+        for *_, handle in now:
             handle.batch = self.current
-        self.queued = []
 
     def stop(self):
         for p in list(getattr(self.pool, "_processes", {}).values()):

@@ -219,52 +219,65 @@ def run_one(spec_json: str, workdir: str, cache_dir: str, threads: int = 1) -> s
 def run_batch(items, cache_dir: str) -> dict:
     """Run (or finish) several runs side by side on the GPU (kernel.gpu): items are
     (spec_json, workdir) pairs, all of one time step and skin. A run drops out of the batch as
-    soon as it is over (its outcome.json written) or fails; the others go on. Returns
-    {workdir: outcome path, or the RunFailed message of a run that failed}."""
+    soon as it is over (its outcome.json written) or fails, alone, as on the CPU; the others go
+    on. Returns {workdir: outcome path, or the reason the run failed}."""
+    import numba
     from dustcollide.kernel.gpu import BatchRun, BatchSimulation, device_name
     results, logs = {}, []
     for spec_json, wd in items:
-        spec = RunSpec.model_validate_json(spec_json)
-        done = _finished(wd)
-        if done:
-            results[str(wd)] = done
-        else:
-            logs.append(RunLog(spec, spec_json, wd, cache_dir))
+        key = str(Path(wd))
+        try:
+            spec = RunSpec.model_validate_json(spec_json)
+            done = _finished(wd)
+            if done:
+                results[key] = done
+            else:
+                logs.append(RunLog(spec, spec_json, wd, cache_dir))
+        except Exception as exc:  # this run's set-up: it fails alone
+            results[key] = f"{type(exc).__name__}: {exc}"
     if not logs:
         return results
     controls = {(log.spec.run.dt, log.spec.run.skin) for log in logs}
     if len(controls) > 1:
         raise ValueError(f"run_batch: runs of one batch need one time step and skin, got {sorted(controls)}")
     (dt, skin), = controls
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)  # the host's neighbour builds (a relaxation set 1)
     batch = BatchSimulation([(log.spec.material, log.x, log.v, None) for log in logs], dt=dt, skin=skin)
     views = [BatchRun(batch, r) for r in range(len(logs))]
+    kernel = {"device": device_name(), "batch": len(logs)}
     live = []
+
+    def fail(r, reason):
+        results[str(logs[r].wd)] = reason
+        batch.drop(r)
+        if r in live:
+            live.remove(r)
+
     for r, (log, view) in enumerate(zip(logs, views)):
         try:
             log.start(view)
-        except RunFailed as exc:
-            results[str(log.wd)] = str(exc)
-            batch.drop(r)
-            continue
-        if log.done:
-            results[str(log.wd)] = log.finish(view, {"device": device_name(), "batch": len(logs)})
-            batch.drop(r)
-        else:
-            live.append(r)
-    kernel = {"device": device_name(), "batch": len(logs)}
+            if log.done:
+                results[str(log.wd)] = log.finish(view, kernel)
+                batch.drop(r)
+            else:
+                live.append(r)
+        except Exception as exc:
+            fail(r, f"{type(exc).__name__}: {exc}")
     while live:
         targets = {r: logs[r].target(views[r].step) for r in live}
         batch.run(min(targets[r] - views[r].step for r in live))
         for r in list(live):
             log, view = logs[r], views[r]
             if r in batch.failed:
-                results[str(log.wd)] = f"numerical failure: {batch.failed[r]}"
-                live.remove(r)
+                fail(r, f"numerical failure: {batch.failed[r]}")
             elif view.step == targets[r]:
-                if log.record(view):
-                    results[str(log.wd)] = log.finish(view, kernel)
-                    batch.drop(r)
-                    live.remove(r)
+                try:
+                    if log.record(view):
+                        results[str(log.wd)] = log.finish(view, kernel)
+                        batch.drop(r)
+                        live.remove(r)
+                except Exception as exc:  # its files or its analysis: this run alone
+                    fail(r, f"{type(exc).__name__}: {exc}")
     return results
 
 

@@ -34,7 +34,7 @@ N_SPRING = 7  # ξ_s[3], ξ_r[3], φ (as kernel/integrate.py)
 THREADS = 32 if os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1" else 128
 _SIGN = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.0, 1.0)  # the mirror entry's history: −ξ_s, ξ_r, φ
 
-_, _, contact_forces = make_contact_functions(cuda.jit(device=True, inline=True))
+_, _, contact_forces = make_contact_functions(cuda.jit(device=True, inline="always"))
 
 
 def simulator() -> bool:
@@ -46,6 +46,36 @@ BYTES_PER_GRAIN = 2048  # device memory a grain may take, transients of a rebuil
 MAX_BATCH = 72          # the paper's campaign: 8 geometries × 9 velocities
 
 
+_PROBE = """
+import json
+from numba import cuda
+try:
+    if not cuda.is_available():
+        print(json.dumps({"error": "numba-cuda finds no usable CUDA driver or GPU on this machine"}))
+    else:
+        dev = cuda.get_current_device()
+        free = cuda.current_context().get_memory_info()[0]
+        print(json.dumps({"free": int(free)}))
+except Exception as exc:
+    print(json.dumps({"error": "CUDA is not usable here: " + (str(exc).splitlines() or [type(exc).__name__])[0]}))
+"""
+
+
+def _probe() -> dict:
+    """The GPU asked in a process of its own, so that the driver holds no CUDA context (a GPU in
+    exclusive-process mode takes one process only): {"free": bytes} or {"error": reason}."""
+    import json
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    res = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, env=env,
+                         timeout=120)
+    try:
+        return json.loads(res.stdout.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        return {"error": "CUDA is not usable here: " + ((res.stderr.strip().splitlines() or ["no answer"])[-1])}
+
+
 def unusable() -> str | None:
     """Why --device cuda cannot run here (a missing package, driver or device), or None."""
     try:
@@ -54,13 +84,7 @@ def unusable() -> str | None:
         return "the package numba-cuda is not installed (pip install 'dustcollide[cuda]')"
     if simulator():
         return None
-    try:
-        if not cuda.is_available():
-            return "numba-cuda finds no usable CUDA driver or GPU on this machine"
-        cuda.get_current_device()
-    except Exception as exc:  # the driver's own words
-        return f"CUDA is not usable here: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
-    return None
+    return _probe().get("error")
 
 
 def default_batch(grains_per_run: int) -> int:
@@ -68,7 +92,7 @@ def default_batch(grains_per_run: int) -> int:
     simulator, whose speed is the limit there)."""
     if simulator():
         return 8
-    free = cuda.current_context().get_memory_info()[0]
+    free = _probe().get("free", 0)
     return int(max(1, min(MAX_BATCH, 0.7 * free // (BYTES_PER_GRAIN * max(1, grains_per_run)))))
 
 
@@ -307,11 +331,16 @@ class BatchSimulation:
         for r, (start, index) in enumerate(halves):
             full_rows(start, index, self.offset[r + 1] - self.offset[r], self.offset[r], cap, nbr, count)
         d_nbr, d_count = cuda.to_device(nbr), cuda.to_device(count)
-        springs = cuda.to_device(np.zeros((N_SPRING, cap, n)))
+        # the history of every slot in use is written by _carry_history (zero where it is new);
+        # slots beyond a grain's count are never read
+        springs = cuda.device_array((N_SPRING, cap, n))
         if carry and self.nbr is not None:
             _carry_history[self._grid()](self.nbr, self.count, self.springs, d_nbr, d_count, springs)
+        else:
+            none = cuda.to_device(np.zeros(n, dtype=np.int32))
+            _carry_history[self._grid()](d_nbr, none, springs, d_nbr, d_count, springs)
         self.nbr, self.count, self.springs, self.cap = d_nbr, d_count, springs, cap
-        self.touch = cuda.to_device(np.zeros((cap, n), dtype=np.uint8))
+        self.touch = cuda.device_array((cap, n), dtype=np.uint8)  # set by every force evaluation
         self.travel = 0.0
         self.rebuilds += 1
 
@@ -343,6 +372,8 @@ class BatchSimulation:
 
     def run(self, nsteps: int) -> None:
         """Advance every active run nsteps steps (velocity Verlet as kernel/integrate.advance)."""
+        if int(nsteps) <= 0:
+            return
         half_skin = 0.5 * self.skin
         for s in range(int(nsteps)):
             if not self.active_host.any():
@@ -391,17 +422,20 @@ class BatchSimulation:
         _, v, w, _, _ = self.state(r)
         return float(0.5 * m.mass * (v**2).sum() + 0.5 * m.moment_of_inertia * (w**2).sum())
 
-    def contact_pairs(self, r):
+    def contact_pairs(self, r, history=True):
         """(i, j) of run r's touching contacts, i < j (local indices), as of the last force
-        evaluation, and their history (from i's entry, the CPU kernel's view)."""
+        evaluation, and with history their history (from i's entry, the CPU kernel's view)."""
         a, b = self.offset[r], self.offset[r + 1]
         nbr = self._host("nbr")[:, a:b]
-        touch = self._host("touch")[:, a:b].astype(bool)
-        springs = self._host("springs")[:, :, a:b]
+        used = np.arange(self.cap)[:, None] < self._host("count")[None, a:b]
+        touch = self._host("touch")[:, a:b].astype(bool) & used
         k, g = np.nonzero(touch & (nbr > np.arange(a, b)[None, :]))
         order = np.lexsort((nbr[k, g], g))
         k, g = k[order], g[order]
-        return g.astype(np.int64), (nbr[k, g] - a).astype(np.int64), springs[:, k, g].T.copy()
+        i, j = g.astype(np.int64), (nbr[k, g] - a).astype(np.int64)
+        if not history:
+            return i, j
+        return i, j, self._host("springs")[:, k, a + g].T.copy()
 
     def save_checkpoint(self, r, path) -> None:
         """Run r's state in the CPU kernel's checkpoint format (Simulation.load_checkpoint)."""
@@ -477,7 +511,7 @@ class BatchRun:
         return float(self.batch.max_overlap[self.r])
 
     def contact_pairs(self):
-        return self.batch.contact_pairs(self.r)[:2]
+        return self.batch.contact_pairs(self.r, history=False)
 
     def kinetic_energy(self):
         return self.batch.kinetic_energy(self.r)
@@ -489,5 +523,9 @@ class BatchRun:
         self.batch.load_checkpoint(self.r, path)
 
     def run(self, nsteps):
-        """Advance the whole batch (for a batch of this one run: the run)."""
+        """Advance the whole batch (for a batch of this one run: the run); a failure of this run
+        raises as the CPU kernel's does."""
+        from dustcollide.kernel.integrate import NumericalFailure as Failure
         self.batch.run(nsteps)
+        if self.r in self.batch.failed:
+            raise Failure(self.batch.failed[self.r], self.step)

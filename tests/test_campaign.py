@@ -174,7 +174,7 @@ def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tm
     con = sqlite3.connect(db)
     statuses = [s for (s,) in con.execute("SELECT status FROM runs")]
     con.close()
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, f"SIGINT sent at {counts}, after it: {statuses}; {err}"
     assert "resume" in err and "Traceback" not in err
     assert "running" not in statuses and "interrupted" in statuses
     cli("resume", db=db)

@@ -128,3 +128,25 @@ def test_pair_restitution_equals_the_cpu():
         assert a.restitution == pytest.approx(b.restitution, rel=1e-9, abs=1e-12)
         if EXACT:
             assert (a.restitution, a.contact_time) == (b.restitution, b.contact_time)
+
+
+def test_a_failing_run_fails_alone_and_says_why():
+    """Two grains at 300 m/s overlap beyond the safe bound within a few steps: that run drops
+    out with the CPU kernel's reason, the run beside it goes on as if alone; pair raises."""
+    from dustcollide.kernel.integrate import NumericalFailure
+    from dustcollide.kernel.pair import grain_grain
+    r = MAT.radius
+    xf = np.array([[-r - 1e-10, 0.0, 0.0], [r + 1e-10, 0.0, 0.0]])
+    vf = np.array([[150.0, 0.0, 0.0], [-150.0, 0.0, 0.0]])
+    x, v, w = stirred_cluster(seed=11, k=2)
+    batch = BatchSimulation([(MAT, xf, vf, None), (MAT, x, v, w)])
+    alone = BatchSimulation([(MAT, x, v, w)])
+    batch.run(30)
+    alone.run(30)
+    assert list(batch.failed) == [0] and "exceeds the safe bound" in batch.failed[0]
+    with pytest.raises(NumericalFailure, match="exceeds the safe bound"):
+        Simulation(MAT, xf, vf).run(30)
+    assert all(np.array_equal(a, b) for a, b in zip(batch.state(1), alone.state(0)))
+    for device in ("cuda", "cpu"):
+        with pytest.raises(NumericalFailure, match="exceeds the safe bound"):
+            grain_grain(MAT, 300.0, device=device)
