@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import statistics
 import sys
+import threading
 from enum import Enum
 from pathlib import Path
 from typing import List, Optional
@@ -956,6 +958,10 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
 
 
 def main() -> None:
+    # Ctrl-C (SIGINT) stops a campaign cleanly, also for a driver started where SIGINT is ignored
+    # (a background job of a shell script inherits SIG_IGN, which Python would keep)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         _main_unclosed()
     finally:

@@ -8,6 +8,7 @@ owner(handle) -> the lease owner to record for that run ("slurm:<jobid>"), failu
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import ctypes
 import json
 import multiprocessing as mp
@@ -36,6 +37,20 @@ def _die_with_parent() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
 
 
+@contextlib.contextmanager
+def _sigint_deferred():
+    """SIGINT held back (delivered on exit) while the block runs, in the main thread."""
+    import threading
+    main = threading.current_thread() is threading.main_thread()
+    if main:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        if main:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _run(spec_json, workdir, cache_dir, threads):
     from dustcollide.campaign.worker import run_one
     return run_one(spec_json, workdir, cache_dir, threads)
@@ -52,7 +67,10 @@ class LocalExecutor:
                                            initializer=_die_with_parent)
 
     def submit(self, spec_json, workdir, cache_dir, threads):
-        return self.pool.submit(_run, spec_json, workdir, cache_dir, threads)
+        # the pool may start a worker here: a Ctrl-C in the middle would cut the data it sends
+        # the new process (which then dies with a traceback), so it waits until after
+        with _sigint_deferred():
+            return self.pool.submit(_run, spec_json, workdir, cache_dir, threads)
 
     def stop(self):
         for p in list(getattr(self.pool, "_processes", {}).values()):
@@ -128,7 +146,8 @@ class CudaExecutor:
         now = [q for q in self.queued if _control(q[0]) == control]
         self.queued = [q for q in self.queued if _control(q[0]) != control]
         try:
-            self.current = self.pool.submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
+            with _sigint_deferred():
+                self.current = self.pool.submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
         except cf.process.BrokenProcessPool as exc:  # the worker died: these runs fail, the driver goes on
             self.current = cf.Future()
             self.current.set_exception(RuntimeError(f"GPU worker process lost: {exc}"))

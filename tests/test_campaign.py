@@ -152,8 +152,10 @@ def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tm
     d.mkdir()
     shutil.copytree(smoke_db.parent / "dustcollide-runs" / "aggregates", d / "dustcollide-runs" / "aggregates")
     db = d / "dustcollide.sqlite"
+    # started as a background job of a shell script is, with SIGINT ignored: it still counts
     proc = subprocess.Popen([*CLI, "run", str(SMOKE), "--workers", "2", "--db", str(db)], cwd=d,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     # mid-campaign: some run running and at most half of the six done (the driver marks the runs
     # it hands to the pool as running, so there may be none pending)
     deadline, counts = time.time() + 60, {}
