@@ -245,6 +245,19 @@ def run_batch(items, cache_dir: str) -> dict:
     batch = BatchSimulation([(log.spec.material, log.x, log.v, None) for log in logs], dt=dt, skin=skin)
     views = [BatchRun(batch, r) for r in range(len(logs))]
     kernel = {"device": device_name(), "batch": len(logs)}
+    # the readable checkpoints in one go (one neighbour rebuild); RunLog.start reports the others
+    readable = {}
+    for r, log in enumerate(logs):
+        if log.ckpt.exists():
+            try:
+                with np.load(log.ckpt) as z:
+                    if z["x"].shape == (views[r].n, 3):
+                        readable[r] = str(log.ckpt)
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+                pass
+    if readable:
+        batch.load_checkpoints(readable)
+        batch.preloaded = readable
     live = []
 
     def fail(r, reason):

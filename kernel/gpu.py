@@ -298,6 +298,7 @@ class BatchSimulation:
         self.cap = 0
         self.nbr = self.count = self.springs = self.touch = None
         self._cache = {}
+        self.preloaded: dict[int, str] = {}  # run -> checkpoint loaded by load_checkpoints
         self._rebuild(carry=False)
         self._forces(update=0)  # as LAMMPS does, before the first step
 
@@ -447,31 +448,43 @@ class BatchSimulation:
 
     def load_checkpoint(self, r, path) -> None:
         """Run r's state from a checkpoint of either kernel (Simulation.save_checkpoint format)."""
-        a, b = self.offset[r], self.offset[r + 1]
-        with np.load(os.fspath(path)) as z:
-            if z["x"].shape != (b - a, 3):
-                raise ValueError(f"checkpoint {path}: holds {len(z['x'])} grains, expected {b - a}")
-            arrays = {k: z[k] for k in ("x", "v", "w", "f", "t")}
-            self.steps[r] = int(z["step"])
-            self.max_overlap[r] = float(z["max_overlap"])
-            ci, cj, cs = z["contact_i"], z["contact_j"], z["springs"]
-        for name, arr in arrays.items():
+        self.load_checkpoints({r: path})
+
+    def load_checkpoints(self, paths: dict) -> None:
+        """Several runs' states ({run: checkpoint path}) with one neighbour rebuild for all."""
+        saved = {}
+        for r, path in paths.items():
+            a, b = self.offset[r], self.offset[r + 1]
+            with np.load(os.fspath(path)) as z:
+                if z["x"].shape != (b - a, 3):
+                    raise ValueError(f"checkpoint {path}: holds {len(z['x'])} grains, expected {b - a}")
+                saved[r] = {k: z[k] for k in ("x", "v", "w", "f", "t", "contact_i", "contact_j", "springs")}
+                self.steps[r] = int(z["step"])
+                self.max_overlap[r] = float(z["max_overlap"])
+        for name in ("x", "v", "w", "f", "t"):
             host = self._host(name).copy()
-            host[:, a:b] = arr.T
+            for r, z in saved.items():
+                host[:, self.offset[r]:self.offset[r + 1]] = z[name].T
             getattr(self, name).copy_to_device(host)
         self._cache = {}
         self._rebuild(carry=True)
-        # the saved pairs' history onto both of their entries (the mirror onto j's)
+        # each saved pair's history onto both of its entries (the mirror onto j's), found by the
+        # key grain × n + partner, ascending over the lists as they are sorted
+        n, cap = self.n, self.cap
         nbr, count = self._host("nbr"), self._host("count")
+        used = np.arange(cap)[:, None] < count[None, :]
+        g_of, k_of = np.nonzero(used.T)  # by grain, then slot: keys ascending
+        keys = g_of.astype(np.int64) * n + nbr[k_of, g_of]
         springs = self._host("springs").copy()
-        springs[:, :, a:b] = 0.0
         sign = np.array(_SIGN)
-        for (i, j, s) in zip(ci + a, cj + a, cs):
-            for g, partner, mirror in ((i, j, 1.0), (j, i, -1.0)):
-                row = nbr[:count[g], g]
-                k = int(np.searchsorted(row, partner))
-                if k < count[g] and row[k] == partner:
-                    springs[:, k, g] = s if mirror > 0 else s * sign
+        for r, z in saved.items():
+            a, b = self.offset[r], self.offset[r + 1]
+            springs[:, :, a:b] = 0.0
+            i, j, hist = z["contact_i"].astype(np.int64) + a, z["contact_j"].astype(np.int64) + a, z["springs"]
+            for g, partner, h in ((i, j, hist), (j, i, hist * sign)):
+                at = np.searchsorted(keys, g * n + partner)
+                ok = (at < len(keys)) & (keys[np.minimum(at, len(keys) - 1)] == g * n + partner)
+                springs[:, k_of[at[ok]], g[ok]] = h[ok].T
         self.springs.copy_to_device(springs)
         # which pairs touch (scratch forces: the saved f, t are the ones to integrate with)
         f, t = self._host("f"), self._host("t")
@@ -520,6 +533,8 @@ class BatchRun:
         self.batch.save_checkpoint(self.r, path)
 
     def load_checkpoint(self, path):
+        if self.batch.preloaded.get(self.r) == os.fspath(path):  # run_batch loaded it with the others
+            return
         self.batch.load_checkpoint(self.r, path)
 
     def run(self, nsteps):

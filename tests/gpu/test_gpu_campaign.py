@@ -68,7 +68,10 @@ def test_gpu_campaign_stores_the_cpu_outcomes(cpu_db, tmp_path):
     assert prov == [2, 2]
 
 
-def test_killed_gpu_campaign_resumes_on_the_cpu(cpu_db, tmp_path):
+@pytest.mark.parametrize("resume_on", [[], ["--device", "cuda", "--batch", "2"]], ids=["cpu", "gpu"])
+def test_killed_gpu_campaign_resumes(cpu_db, tmp_path, resume_on):
+    """Killed with checkpoints written: resumed on the CPU, or on the GPU (both checkpoints
+    loaded into one batch), it stores the CPU campaign's outcomes."""
     shutil_copy_cache(cpu_db, tmp_path)
     (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(TINY))
     proc = cli("run", "tiny.yaml", "--device", "cuda", "--db", "db.sqlite", cwd=tmp_path, wait=False)
@@ -78,7 +81,7 @@ def test_killed_gpu_campaign_resumes_on_the_cpu(cpu_db, tmp_path):
     assert not list(tmp_path.glob("dustcollide-runs/tiny/*/outcome.json")), "finished before the kill"
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
-    res = cli("resume", "--db", "db.sqlite", cwd=tmp_path)
+    res = cli("resume", *resume_on, "--db", "db.sqlite", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     close(stored(tmp_path / "db.sqlite"), stored(cpu_db / "db.sqlite"))
 
