@@ -56,21 +56,17 @@ def _run(spec_json, workdir, cache_dir, threads):
     return run_one(spec_json, workdir, cache_dir, threads)
 
 
-class LocalExecutor:
-    """Worker processes on this machine (spawned, so numba and threads start clean)."""
+def _spawn_pool(workers: int, **options) -> cf.ProcessPoolExecutor:
+    """Worker processes on this machine, spawned (numba and threads start clean), each killed
+    with its driver and leaving Ctrl-C to it."""
+    return cf.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn"),
+                                  initializer=_die_with_parent, **options)
+
+
+class _OwnPool:
+    """Stop and close of an executor whose work runs in its own process pool (self.pool)."""
 
     detached = False
-
-    def __init__(self, workers: int, threads: int):
-        self.pool = cf.ProcessPoolExecutor(max_workers=max(1, workers),
-                                           mp_context=mp.get_context("spawn"),
-                                           initializer=_die_with_parent)
-
-    def submit(self, spec_json, workdir, cache_dir, threads):
-        # the pool may start a worker here: a Ctrl-C in the middle would cut the data it sends
-        # the new process (which then dies with a traceback), so it waits until after
-        with _sigint_deferred():
-            return self.pool.submit(_run, spec_json, workdir, cache_dir, threads)
 
     def stop(self):
         for p in list(getattr(self.pool, "_processes", {}).values()):
@@ -79,6 +75,19 @@ class LocalExecutor:
 
     def close(self):
         self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class LocalExecutor(_OwnPool):
+    """Worker processes on this machine, one run at a time each."""
+
+    def __init__(self, workers: int, threads: int):
+        self.pool = _spawn_pool(workers)
+
+    def submit(self, spec_json, workdir, cache_dir, threads):
+        # the pool may start a worker here: a Ctrl-C in the middle would cut the data it sends
+        # the new process (which then dies with a traceback), so it waits until after
+        with _sigint_deferred():
+            return self.pool.submit(_run, spec_json, workdir, cache_dir, threads)
 
 
 def _control(spec_json):
@@ -112,19 +121,17 @@ class _BatchHandle:
         return got
 
 
-class CudaExecutor:
+class CudaExecutor(_OwnPool):
     """Runs in batches of up to `batch` on this machine's GPU (kernel/gpu.py), one batch at a
     time in a worker process of its own. The driver claims a batch's runs only when no batch is
     running (free_slots), submits them, then flush() starts them together."""
 
-    detached = False
     poll_s = 0.2
 
     def __init__(self, batch: int):
         self.batch = max(1, int(batch))
         # a fresh process per batch: a CUDA error leaves its context unusable, not the next batch's
-        self.pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
-                                           initializer=_die_with_parent, max_tasks_per_child=1)
+        self.pool = _spawn_pool(1, max_tasks_per_child=1)
         self.queued, self.current = [], None
 
     def free_slots(self, outstanding: int) -> int:
@@ -151,18 +158,9 @@ class CudaExecutor:
         except cf.process.BrokenProcessPool as exc:  # the worker died: these runs fail, the driver goes on
             self.current = cf.Future()
             self.current.set_exception(RuntimeError(f"GPU worker process lost: {exc}"))
-            self.pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
-                                               initializer=_die_with_parent, max_tasks_per_child=1)
+            self.pool = _spawn_pool(1, max_tasks_per_child=1)
         for *_, handle in now:
             handle.batch = self.current
-
-    def stop(self):
-        for p in list(getattr(self.pool, "_processes", {}).values()):
-            p.kill()
-        self.pool.shutdown(wait=False, cancel_futures=True)
-
-    def close(self):
-        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 # ----------------------------------------------------------------------------------------- Slurm

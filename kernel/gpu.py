@@ -18,6 +18,7 @@ together. State is structure-of-arrays on the device: x[d, g], springs[c, k, g].
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -27,6 +28,7 @@ from numba import cuda, njit
 from dustcollide.kernel.contact import (DELTA_MAX, DRAG, DT, INERTIA, MASS, R, N_PARAMS,
                                         make_contact_functions, pack_parameters)
 from dustcollide.kernel.files import atomic_file
+from dustcollide.kernel.integrate import NumericalFailure
 from dustcollide.kernel.neighbors import build_neighbors
 
 N_SPRING = 7  # ξ_s[3], ξ_r[3], φ (as kernel/integrate.py)
@@ -61,6 +63,7 @@ except Exception as exc:
 """
 
 
+@functools.lru_cache(maxsize=1)
 def _probe() -> dict:
     """The GPU asked in a process of its own, so that the driver holds no CUDA context (a GPU in
     exclusive-process mode takes one process only): {"free": bytes} or {"error": reason}."""
@@ -242,14 +245,6 @@ def full_rows(start, index, n, offset, cap, nbr, count):
     return most
 
 
-class NumericalFailure(RuntimeError):
-    """As kernel.integrate.NumericalFailure, for one run of a batch."""
-
-    def __init__(self, run: int, reason: str, step: int):
-        super().__init__(f"run {run}: {reason} at step {step}")
-        self.run, self.reason, self.step = run, reason, step
-
-
 class BatchSimulation:
     """Runs of one time step, integrated side by side on the GPU. Each run is given as
     (material, x, v, w or None), SI arrays of shape (N_r, 3), like kernel.integrate.Simulation;
@@ -292,7 +287,7 @@ class BatchSimulation:
         self.v2max = cuda.to_device(np.zeros(1))
         self.steps = np.zeros(self.n_runs, dtype=np.int64)
         self.max_overlap = np.zeros(self.n_runs)
-        self.failed: dict[int, str] = {}
+        self.failed: dict[int, NumericalFailure] = {}  # run -> why it dropped out
         self.travel = 0.0
         self.rebuilds = 0
         self.cap = 0
@@ -401,26 +396,28 @@ class BatchSimulation:
                                   f"{self.P[r, DELTA_MAX]:.3g} m", self.steps[r])
         self._kick(1, 0)
         for r in np.flatnonzero(self.active_host):
-            xr, vr, wr = self.state(r)[:3]
-            if not (np.isfinite(xr).all() and np.isfinite(vr).all() and np.isfinite(wr).all()):
+            if not all(np.isfinite(self.array(a, r)).all() for a in ("x", "v", "w")):
                 self._fail(r, "non-finite grain state", self.steps[r])
 
     def _fail(self, r, reason, step):
-        self.failed[int(r)] = str(NumericalFailure(int(r), reason, int(step)))
+        self.failed[int(r)] = NumericalFailure(reason, int(step))
         self.drop(r)
 
     # --- one run's view, in the CPU kernel's (N, 3) layout ---
+    def array(self, name, r):
+        """Run r's `name` ("x", "v", "w", "f" or "t") as an (N_r, 3) host array."""
+        return np.ascontiguousarray(self._host(name)[:, self.offset[r]:self.offset[r + 1]].T)
+
     def state(self, r):
         """(x, v, w, f, t) of run r as (N_r, 3) host arrays."""
-        sl = slice(self.offset[r], self.offset[r + 1])
-        return tuple(np.ascontiguousarray(self._host(a)[:, sl].T) for a in ("x", "v", "w", "f", "t"))
+        return tuple(self.array(a, r) for a in ("x", "v", "w", "f", "t"))
 
     def time(self, r) -> float:
         return self.steps[r] * self.dt
 
     def kinetic_energy(self, r) -> float:
         m = self.materials[r]
-        _, v, w, _, _ = self.state(r)
+        v, w = self.array("v", r), self.array("w", r)
         return float(0.5 * m.mass * (v**2).sum() + 0.5 * m.moment_of_inertia * (w**2).sum())
 
     def contact_pairs(self, r, history=True):
@@ -513,11 +510,11 @@ class BatchRun:
 
     @property
     def x(self):
-        return self.batch.state(self.r)[0]
+        return self.batch.array("x", self.r)
 
     @property
     def v(self):
-        return self.batch.state(self.r)[1]
+        return self.batch.array("v", self.r)
 
     @property
     def max_overlap(self):
@@ -540,7 +537,6 @@ class BatchRun:
     def run(self, nsteps):
         """Advance the whole batch (for a batch of this one run: the run); a failure of this run
         raises as the CPU kernel's does."""
-        from dustcollide.kernel.integrate import NumericalFailure as Failure
         self.batch.run(nsteps)
         if self.r in self.batch.failed:
-            raise Failure(self.batch.failed[self.r], self.step)
+            raise self.batch.failed[self.r]

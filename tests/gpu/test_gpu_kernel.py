@@ -143,7 +143,7 @@ def test_a_failing_run_fails_alone_and_says_why():
     alone = BatchSimulation([(MAT, x, v, w)])
     batch.run(30)
     alone.run(30)
-    assert list(batch.failed) == [0] and "exceeds the safe bound" in batch.failed[0]
+    assert list(batch.failed) == [0] and "exceeds the safe bound" in str(batch.failed[0])
     with pytest.raises(NumericalFailure, match="exceeds the safe bound"):
         Simulation(MAT, xf, vf).run(30)
     assert all(np.array_equal(a, b) for a, b in zip(batch.state(1), alone.state(0)))
