@@ -38,17 +38,31 @@ def _die_with_parent() -> None:
 
 
 @contextlib.contextmanager
-def _sigint_deferred():
-    """SIGINT held back (delivered on exit) while the block runs, in the main thread."""
+def sigint_deferred():
+    """A SIGINT that arrives while the block runs (in the main thread) is raised after it: the
+    driver wraps each hand-over of a run to a worker in it, since a Ctrl-C in the middle would
+    cut the data sent to a worker process the pool starts (it dies printing EOFError) or leave a
+    claimed run outside the runs the driver marks interrupted.
+
+    Masking the signal would not do: threads started earlier (the progress display's) leave it
+    unmasked, the kernel hands it to one of them, and Python still raises it in the main thread
+    at once. So the handler
+    itself is swapped for one that only remembers."""
     import threading
-    main = threading.current_thread() is threading.main_thread()
-    if main:
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
     try:
         yield
     finally:
-        if main:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            if callable(previous):
+                previous(signal.SIGINT, None)
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)
 
 
 def _run(spec_json, workdir, cache_dir, threads):
@@ -84,10 +98,7 @@ class LocalExecutor(_OwnPool):
         self.pool = _spawn_pool(workers)
 
     def submit(self, spec_json, workdir, cache_dir, threads):
-        # the pool may start a worker here: a Ctrl-C in the middle would cut the data it sends
-        # the new process (which then dies with a traceback), so it waits until after
-        with _sigint_deferred():
-            return self.pool.submit(_run, spec_json, workdir, cache_dir, threads)
+        return self.pool.submit(_run, spec_json, workdir, cache_dir, threads)
 
 
 def _control(spec_json):
@@ -153,8 +164,7 @@ class CudaExecutor(_OwnPool):
         now = [q for q in self.queued if _control(q[0]) == control]
         self.queued = [q for q in self.queued if _control(q[0]) != control]
         try:
-            with _sigint_deferred():
-                self.current = self.pool.submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
+            self.current = self.pool.submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
         except cf.process.BrokenProcessPool as exc:  # the worker died: these runs fail, the driver goes on
             self.current = cf.Future()
             self.current.set_exception(RuntimeError(f"GPU worker process lost: {exc}"))

@@ -21,8 +21,8 @@ from sqlalchemy.orm import Session
 
 from dustcollide.campaign.db import Campaign, Run, ingest, now
 from dustcollide.campaign.errors import UserError
-from dustcollide.campaign.executors import (SLURM_LIVE, SLURM_OWNER, SlurmUnavailable, make_executor,
-                                slurm_job_error, slurm_states)
+from dustcollide.campaign.executors import (SLURM_LIVE, SLURM_OWNER, SlurmUnavailable, sigint_deferred,
+                                            make_executor, slurm_job_error, slurm_states)
 from dustcollide.campaign.worker import RunFailed, read_outcome, read_progress
 
 LEASE_S = 60.0
@@ -247,11 +247,12 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
         def top_up():
             """Local workers (or a GPU batch): claim a run only when a worker (a batch) is free,
             so `running` means running and a second driver on the same database shares the rest."""
-            while queue and slots(len(futures)) > 0:
-                r = queue.pop(0)
-                if _claim(engine, r.id, r.status):  # else another driver took it
-                    futures[pool.submit(r.spec_json, r.workdir, str(cache_dir), threads)] = r
-            getattr(pool, "flush", lambda: None)()  # a GPU batch starts with all its runs
+            with sigint_deferred():  # a claimed run is in `futures` before a Ctrl-C counts
+                while queue and slots(len(futures)) > 0:
+                    r = queue.pop(0)
+                    if _claim(engine, r.id, r.status):  # else another driver took it
+                        futures[pool.submit(r.spec_json, r.workdir, str(cache_dir), threads)] = r
+                getattr(pool, "flush", lambda: None)()  # a GPU batch starts with all its runs
 
         top_up()
         if not wait:

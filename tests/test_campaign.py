@@ -147,6 +147,30 @@ def test_lost_database_is_rebuilt_from_the_run_folders(smoke_db, tmp_path):
     con.close()
 
 
+def test_sigint_while_a_worker_starts_is_raised_after_the_start():
+    """A thread started before the worker's start (the progress display's) leaves SIGINT
+    unmasked, so the kernel may hand a Ctrl-C to it: it must still be held back until the worker
+    has its data (else the new worker dies with EOFError)."""
+    import threading
+    from dustcollide.campaign.executors import sigint_deferred
+    go = threading.Event()
+    sender = threading.Thread(target=lambda: (go.wait(), os.kill(os.getpid(), signal.SIGINT)))
+    sender.start()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    reached_end = False
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with sigint_deferred():
+                go.set()
+                sender.join()
+                for _ in range(100000):  # bytecodes at which an undeferred signal would be raised
+                    pass
+                reached_end = True
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert reached_end
+
+
 def test_ctrl_c_marks_running_runs_interrupted_then_resume_finishes(smoke_db, tmp_path):
     d = tmp_path / "ctrlc"
     d.mkdir()
