@@ -1,0 +1,49 @@
+"""The model's choices against the default: v_fu and v_gr of each variant with its 95 % interval,
+and its shift from the default, from the JSON of `dustcollide report --json`.
+
+    dustcollide report --campaign size-300-1000 --json > default.json
+    dustcollide report --campaign choices-damping --json > damping.json   # and so on
+    python docs/size-study/shifts.py default.json damping.json ...
+
+The default is the first file's sph-sph curve at N = 1000. A shift is called clear when the two
+95 % intervals are disjoint: a conservative test (two independent estimates whose 95 % intervals
+do not overlap differ at well below the 5 % level), chosen because no interval of the difference
+itself has had its coverage tested."""
+import json
+import sys
+
+
+def curves(path):
+    rep = json.load(open(path))
+    for g in rep["groups"]:
+        n = {r["n_grains"][0] for r in rep["runs"] if r["geometry"] == g["geometry"] and r["sweep"] == g["sweep"]}
+        yield rep["campaign"], g, n.pop() if len(n) == 1 else None
+
+
+def cell(g, k, ref):
+    v, ci = g[k], g[f"{k}_ci"]
+    if v is None:
+        return f"{g[f'{k}_bound'] or '-'}", "-"
+    text = f"{v:.2f}" + (" [{:.2f}, {:.2f}]".format(*ci) if ci else " (no interval)")
+    if ref[k] is None or not ci or not ref[f"{k}_ci"]:
+        return text, "-"
+    clear = ci[1] < ref[f"{k}_ci"][0] or ci[0] > ref[f"{k}_ci"][1]
+    return text, f"{v - ref[k]:+.2f}" + (" (clear)" if clear else "")
+
+
+def main(paths):
+    default = [g for c, g, n in curves(paths[0]) if g["geometry"] == "sph-sph" and n == 1000][0]
+    print("| variant | replicas | v_fu [m/s], 95 % interval | shift | v_gr [m/s], 95 % interval | shift |")
+    print("|---|---|---|---|---|---|")
+    rows = [(paths[0], default, "default")] + [
+        (p, g, f"{c}: " + ", ".join(f"{k.split('.')[-1]} = {v:g}" for k, v in g["sweep"].items()) if g["sweep"] else c)
+        for p in paths[1:] for c, g, n in curves(p)]
+    for _, g, label in rows:
+        fu, fu_shift = cell(g, "v_fu", default)
+        gr, gr_shift = cell(g, "v_gr", default)
+        reps = max(g["replicas"].values()) if g["replicas"] else 0
+        print(f"| {label} | {reps} | {fu} | {fu_shift if label != 'default' else ''} | {gr} | {gr_shift if label != 'default' else ''} |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
