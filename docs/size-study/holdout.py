@@ -1,0 +1,62 @@
+"""The size series' held-out check: the power law fitted (weighted, kernel/scaling.py) to the
+sizes that have replica intervals, and its prediction at each size that has none (a single
+replica), with the 95 % delta-method interval, against the value measured there.
+
+    dustcollide report --campaign size-300-1000 --campaign size-3000 --campaign size-6000 --json > series.json
+    python docs/size-study/holdout.py series.json
+
+The measured single-replica value carries its own replica scatter, which it cannot show; the
+script prints the per-replica standard deviation at the fitted sizes for scale (the crossing of
+each replica's own curve, as `dustcollide report` takes the replica-mean one)."""
+import json
+import sys
+
+import numpy as np
+
+from dustcollide.kernel.critical import critical_velocities
+from dustcollide.kernel.scaling import fit_power_law
+
+LEVELS = ("v_fu", "v_gr")
+
+
+def per_replica(report, n):
+    """Each replica's own v_fu and v_gr at size n (sph-sph)."""
+    runs = [r for r in report["runs"] if r["geometry"] == "sph-sph" and r["n_grains"][0] == n
+            and r.get("growth_ratio") is not None]
+    out = []
+    for rep in sorted({r["replica"] for r in runs}):
+        curve = {r["velocity"]: r["growth_ratio"] for r in runs if r["replica"] == rep}
+        vs = sorted(curve)
+        cv = critical_velocities(vs, [[curve[v]] for v in vs], n_boot=10)
+        out.append({k: cv[k] for k in LEVELS})
+    return out
+
+
+def main(path):
+    report = json.load(open(path))
+    points = [sw for sw in report["sweeps"] if sw["geometry"] == "sph-sph"][0]["points"]
+    for k in LEVELS:
+        fit = [p for p in points if p[k] is not None and p[f"{k}_ci"]]
+        held = [p for p in points if p[k] is not None and not p[f"{k}_ci"]]
+        sigma = [(p[f"{k}_ci"][1] - p[f"{k}_ci"][0]) / (2 * 1.96) for p in fit]
+        for p in held:
+            law = fit_power_law([q["x"] for q in fit], [q[k] for q in fit], sigma, n_target=p["x"])
+            if not law["ok"]:
+                print(f"{k}: power law not fitted: {law['note']}")
+                continue
+            pred = law["prediction"]
+            sds = []
+            for q in fit:
+                reps = [r[k] for r in per_replica(report, int(q["x"])) if r[k] is not None]
+                if len(reps) > 1:
+                    sds.append(f"N = {q['x']:g}: {np.std(reps, ddof=1):.2f} ({len(reps)} replicas)")
+            sizes = ", ".join(f"{q['x']:g}" for q in fit)
+            print(f"{k}: power law over N = {sizes} "
+                  f"(beta = {law['params']['beta']:.3f} +- {law['se']['beta']:.3f}, chi2 = {law['chi2']:.2f}, "
+                  f"dof {law['dof']}) predicts {pred['v']:.2f} [{pred['interval'][0]:.2f}, "
+                  f"{pred['interval'][1]:.2f}] m/s at N = {p['x']:g}; measured {p[k]:.2f} m/s "
+                  f"(one replica; per-replica SD {'; '.join(sds) or 'unknown'})")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
