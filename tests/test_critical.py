@@ -264,7 +264,7 @@ def _true_curve(v, v0, w):
     return 0.04 + 1.91 / (1 + np.exp((np.asarray(v) - v0) / w))
 
 
-def _coverage(v0, w, sd, method):
+def _coverage(v0, w, sd, method, n_replicas=3):
     mu = _true_curve(V9, v0, w)
     # the interpolant of decreasing true means, inverted directly (independent of `crossing`)
     target = {k: float(np.interp(lev, mu[::-1], np.array(V9)[::-1])) for k, lev in
@@ -273,7 +273,7 @@ def _coverage(v0, w, sd, method):
     covered = {k: 0 for k in target}
     intervals = {k: 0 for k in target}
     for m in range(M_CAMPAIGNS):
-        x = mu[:, None] + sd * rng.standard_normal((len(V9), 3))
+        x = mu[:, None] + sd * rng.standard_normal((len(V9), n_replicas))
         r = critical_velocities(V9, x.tolist(), seed=m, **({} if method is None else {"method": method}))
         for k, t in target.items():
             iv = r["intervals"][k]
@@ -301,6 +301,17 @@ def test_coverage_by_simulation(v0, w, sd):
         # deviations by sqrt(3/2) helps but does not reach the nominal level
         assert cov_p[k] < 0.95 - TOL and cov_r[k] < 0.95 - TOL
         assert cov_p[k] < cov_r[k] + TOL
+
+
+@pytest.mark.parametrize("v0,w,sd", COVERAGE_CASES)
+def test_coverage_with_two_replicas(v0, w, sd):
+    """The size study and the choices run 2 replicas: the t intervals stay at or above 95 % there
+    (20 000 campaigns each: v_fu 0.981-0.983, v_gr 0.996-0.997). With one degree of freedom they
+    are wide, and at the validation-like spread 14 % of the v_fu statements are one-sided bounds,
+    which count as covering when they hold."""
+    cov, _ = _coverage(v0, w, sd, None, n_replicas=2)
+    for k in ("v_fu", "v_gr"):
+        assert cov[k] >= 0.95 - TOL
 
 
 def test_interpolation_bias_is_outside_the_interval_target():

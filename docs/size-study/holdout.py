@@ -34,10 +34,15 @@ def per_replica(report, n):
 
 def main(path):
     report = json.load(open(path))
-    points = [sw for sw in report["sweeps"] if sw["geometry"] == "sph-sph"][0]["points"]
+    series = [sw for sw in report["sweeps"] if sw["geometry"] == "sph-sph" and sw["axis"] == "aggregates.n_grains"]
+    if not series:
+        sys.exit(f"{path}: no sph-sph size series (expected `dustcollide report --campaign A --campaign B ... --json`)")
+    points = series[0]["points"]
+    single = {g["sweep"].get("aggregates.n_grains") for g in report["groups"]
+              if g["geometry"] == "sph-sph" and g["replicas"] and max(g["replicas"].values()) == 1}
     for k in LEVELS:
         fit = [p for p in points if p[k] is not None and p[f"{k}_ci"]]
-        held = [p for p in points if p[k] is not None and not p[f"{k}_ci"]]
+        held = [p for p in points if p[k] is not None and not p[f"{k}_ci"] and p["x"] in single]
         sigma = [(p[f"{k}_ci"][1] - p[f"{k}_ci"][0]) / (2 * 1.96) for p in fit]
         for p in held:
             law = fit_power_law([q["x"] for q in fit], [q[k] for q in fit], sigma, n_target=p["x"])

@@ -5,10 +5,12 @@ and its shift from the default, from the JSON of `dustcollide report --json`.
     dustcollide report --campaign choices-damping --json > damping.json   # and so on
     python docs/size-study/shifts.py default.json damping.json ...
 
-The default is the first file's sph-sph curve at N = 1000. A shift is called clear when the two
-95 % intervals are disjoint: a conservative test (two independent estimates whose 95 % intervals
-do not overlap differ at well below the 5 % level), chosen because no interval of the difference
-itself has had its coverage tested."""
+The default is the first file's sph-sph curve at N = 1000; the variants are the other files'
+sph-sph curves at N = 1000. A shift is called clear when the two 95 % intervals are disjoint: a
+conservative test (two independent estimates whose 95 % intervals do not overlap differ at well
+below the 5 % level; the variants share the default's seeds, and the positive correlation that
+gives makes it more conservative still), chosen because no interval of the difference itself has
+had its coverage tested. The t intervals over 2 replicas cover 0.98-0.997 (tests/test_critical.py)."""
 import json
 import sys
 
@@ -36,12 +38,13 @@ def main(paths):
     print("| variant | replicas | v_fu [m/s], 95 % interval | shift | v_gr [m/s], 95 % interval | shift |")
     print("|---|---|---|---|---|---|")
     rows = [(paths[0], default, "default")] + [
-        (p, g, f"{c}: " + ", ".join(f"{k.split('.')[-1]} = {v:g}" for k, v in g["sweep"].items()) if g["sweep"] else c)
-        for p in paths[1:] for c, g, n in curves(p)]
+        (p, g, f"{c}: " + ", ".join(f"{k.split('.')[-1]} = {v}" for k, v in g["sweep"].items()) if g["sweep"] else c)
+        for p in paths[1:] for c, g, n in curves(p) if g["geometry"] == "sph-sph" and n == 1000]
     for _, g, label in rows:
         fu, fu_shift = cell(g, "v_fu", default)
         gr, gr_shift = cell(g, "v_gr", default)
-        reps = max(g["replicas"].values()) if g["replicas"] else 0
+        counts = sorted(set(g["replicas"].values())) or [0]
+        reps = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
         print(f"| {label} | {reps} | {fu} | {fu_shift if label != 'default' else ''} | {gr} | {gr_shift if label != 'default' else ''} |")
 
 
