@@ -8,7 +8,6 @@ owner(handle) -> the lease owner to record for that run ("slurm:<jobid>"), failu
 from __future__ import annotations
 
 import concurrent.futures as cf
-import contextlib
 import ctypes
 import json
 import multiprocessing as mp
@@ -35,34 +34,6 @@ def _die_with_parent() -> None:
     except OSError:
         pass
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
-
-
-@contextlib.contextmanager
-def sigint_deferred():
-    """A SIGINT that arrives while the block runs (in the main thread) is raised after it: the
-    driver wraps each hand-over of a run to a worker in it, since a Ctrl-C in the middle would
-    cut the data sent to a worker process the pool starts (it dies printing EOFError) or leave a
-    claimed run outside the runs the driver marks interrupted.
-
-    Masking the signal would not do: threads started earlier (the progress display's) leave it
-    unmasked, the kernel hands it to one of them, and Python still raises it in the main thread
-    at once. So the handler
-    itself is swapped for one that only remembers."""
-    import threading
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        if caught:
-            if callable(previous):
-                previous(signal.SIGINT, None)
-            elif previous == signal.SIG_DFL:
-                signal.raise_signal(signal.SIGINT)
 
 
 def _run(spec_json, workdir, cache_dir, threads):

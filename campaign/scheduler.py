@@ -11,8 +11,11 @@ without an outcome (cancelled, node failure, time limit without requeue).
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -21,8 +24,8 @@ from sqlalchemy.orm import Session
 
 from dustcollide.campaign.db import Campaign, Run, ingest, now
 from dustcollide.campaign.errors import UserError
-from dustcollide.campaign.executors import (SLURM_LIVE, SLURM_OWNER, SlurmUnavailable, sigint_deferred,
-                                            make_executor, slurm_job_error, slurm_states)
+from dustcollide.campaign.executors import (SLURM_LIVE, SLURM_OWNER, SlurmUnavailable, make_executor,
+                                slurm_job_error, slurm_states)
 from dustcollide.campaign.worker import RunFailed, read_outcome, read_progress
 
 LEASE_S = 60.0
@@ -31,6 +34,32 @@ PROGRESS_S = 1.0  # how often the progress display reads the running runs' progr
 RETRY_LIMIT = 3
 
 OWNER = f"{socket.gethostname()}:{os.getpid()}"
+
+
+@contextlib.contextmanager
+def sigint_deferred():
+    """A SIGINT that arrives while the block runs (in the main thread) is raised after it.
+    execute's top_up wraps each hand-over of a run to a worker in it: a Ctrl-C in the middle
+    would cut the data sent to a worker process the pool starts (it dies printing EOFError) or
+    leave a claimed run outside the runs the driver marks interrupted.
+
+    Masking the signal would not do: threads started earlier (the progress display's) leave it
+    unmasked, the kernel hands it to one of them, and Python still raises it in the main thread
+    at once. So the handler itself is swapped for one that only remembers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            if callable(previous):
+                previous(signal.SIGINT, None)
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)
 
 
 def _owner_dead(owner: str | None) -> bool:

@@ -152,7 +152,7 @@ def test_sigint_while_a_worker_starts_is_raised_after_the_start():
     unmasked, so the kernel may hand a Ctrl-C to it: it must still be held back until the worker
     has its data (else the new worker dies with EOFError)."""
     import threading
-    from dustcollide.campaign.executors import sigint_deferred
+    from dustcollide.campaign.scheduler import sigint_deferred
     go = threading.Event()
     sender = threading.Thread(target=lambda: (go.wait(), os.kill(os.getpid(), signal.SIGINT)))
     sender.start()

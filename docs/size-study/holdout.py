@@ -40,6 +40,7 @@ def main(path):
     points = series[0]["points"]
     single = {g["sweep"].get("aggregates.n_grains") for g in report["groups"]
               if g["geometry"] == "sph-sph" and g["replicas"] and max(g["replicas"].values()) == 1}
+    spread = {int(p["x"]): per_replica(report, int(p["x"])) for p in points}
     for k in LEVELS:
         fit = [p for p in points if p[k] is not None and p[f"{k}_ci"]]
         held = [p for p in points if p[k] is not None and not p[f"{k}_ci"] and p["x"] in single]
@@ -52,7 +53,7 @@ def main(path):
             pred = law["prediction"]
             sds = []
             for q in fit:
-                reps = [r[k] for r in per_replica(report, int(q["x"])) if r[k] is not None]
+                reps = [r[k] for r in spread[int(q["x"])] if r[k] is not None]
                 if len(reps) > 1:
                     sds.append(f"N = {q['x']:g}: {np.std(reps, ddof=1):.2f} ({len(reps)} replicas)")
             sizes = ", ".join(f"{q['x']:g}" for q in fit)
