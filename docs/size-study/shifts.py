@@ -3,7 +3,7 @@ and its shift from the default, from the JSON of `dustcollide report --json`.
 
     dustcollide report --campaign size-300-1000 --json > default.json
     dustcollide report --campaign choices-damping --json > damping.json   # and so on
-    python docs/size-study/shifts.py default.json damping.json ...
+    python docs/size-study/shifts.py default.json damping.json ... [--plot choices.png]
 
 The default is the first file's sph-sph curve at N = 1000; the variants are the other files'
 sph-sph curves at N = 1000. A shift is called clear when the two 95 % intervals are disjoint: a
@@ -33,7 +33,34 @@ def cell(g, k, ref):
     return text, f"{v - ref[k]:+.2f}" + (" (clear)" if clear else "")
 
 
+def plot(rows, path):
+    """Each variant's v_fu and v_gr with its 95 % interval, the default's interval shaded."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(9, 0.45 * len(rows) + 1.2), sharey=True)
+    for ax, k in zip(axes, ("v_fu", "v_gr")):
+        ref = rows[0][1]
+        if ref[f"{k}_ci"]:
+            ax.axvspan(*ref[f"{k}_ci"], color="0.85")
+        for y, (_, g, _) in enumerate(rows):
+            if g[k] is None:
+                continue
+            ci = g[f"{k}_ci"] or [g[k], g[k]]
+            ax.errorbar(g[k], y, xerr=[[g[k] - ci[0]], [ci[1] - g[k]]], fmt="o", color="k", capsize=3)
+        ax.set_xlabel(f"{k} [m/s], 95 % interval")
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(range(len(rows)), [label.split(": ")[-1].removeprefix("choices-") for _, _, label in rows])
+    axes[0].invert_yaxis()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main(paths):
+    out = None
+    if "--plot" in paths:
+        i = paths.index("--plot")
+        out, paths = paths[i + 1], paths[:i] + paths[i + 2:]
     default = [g for c, g, n in curves(paths[0]) if g["geometry"] == "sph-sph" and n == 1000][0]
     print("| variant | replicas | v_fu [m/s], 95 % interval | shift | v_gr [m/s], 95 % interval | shift |")
     print("|---|---|---|---|---|---|")
@@ -46,6 +73,8 @@ def main(paths):
         counts = sorted(set(g["replicas"].values())) or [0]
         reps = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
         print(f"| {label} | {reps} | {fu} | {fu_shift if label != 'default' else ''} | {gr} | {gr_shift if label != 'default' else ''} |")
+    if out:
+        plot(rows, out)
 
 
 if __name__ == "__main__":
