@@ -8,9 +8,10 @@ and its shift from the default, from the JSON of `dustcollide report --json`.
 The default is the first file's sph-sph curve at N = 1000; the variants are the other files'
 sph-sph curves at N = 1000. A shift is called clear when the two 95 % intervals are disjoint: a
 conservative test (two independent estimates whose 95 % intervals do not overlap differ at well
-below the 5 % level; the variants share the default's seeds, and the positive correlation that
-gives makes it more conservative still), chosen because no interval of the difference itself has
-had its coverage tested. The t intervals over 2 replicas cover 0.98-0.997 (tests/test_critical.py)."""
+below the 5 % level; the variants share the default's seeds, but the relaxation variants show
+that one collision's outcome changes with its initial state down to round-off, so that gives
+little correlation and the test is about as conservative as for independent estimates), chosen
+because no interval of the difference itself has had its coverage tested. The t intervals over 2 replicas cover 0.98-0.997 (tests/test_critical.py)."""
 import json
 import sys
 
