@@ -12,12 +12,13 @@ import sys
 import numpy as np
 
 from dustcollide.kernel.aggregate import attachment_distance, build_aggregate
+from dustcollide.kernel.fragments import contact_pairs
 from dustcollide.schemas.material import material_preset
 
 
 def contacts(x, r):
-    d = np.linalg.norm(x[:, None] - x[None], axis=2)
-    return int(((d < 2 * r) & (d > 0)).sum() // 2)
+    """Contacts at L < 2r, as the structure and the fragment count take them."""
+    return len(contact_pairs(x, 2 * r))
 
 
 def main(folder, n, seeds, filling_factor=0.24):
