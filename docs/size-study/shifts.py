@@ -1,12 +1,14 @@
-"""The model's choices against the default: v_fu and v_gr of each variant with its 95 % interval,
-and its shift from the default, from the JSON of `dustcollide report --json`.
+"""Variants against a reference curve: v_fu and v_gr of each variant with its 95 % interval, its
+shift from the reference and its ratio to it, from the JSON of `dustcollide report --json`.
 
     dustcollide report --campaign size-300-1000 --json > default.json
     dustcollide report --campaign choices-damping --json > damping.json   # and so on
     python docs/size-study/shifts.py default.json damping.json ... [--plot choices.png]
+    python docs/size-study/shifts.py --n 3000 size-3000.json geometry-3000.json   # the geometries
 
-The default is the first file's sph-sph curve at N = 1000; the variants are the other files'
-sph-sph curves at N = 1000. A shift is called clear when the two 95 % intervals are disjoint: a
+The reference is the first file's sph-sph curve at N grains (--n, default 1000); the variants are
+every curve of the other files at that N, whatever its geometry (the model's choices are sph-sph
+curves; geometry-3000's are the ellipsoid geometries). A shift is called clear when the two 95 % intervals are disjoint: a
 conservative test (two independent estimates whose 95 % intervals do not overlap differ at well
 below the 5 % level; the variants share the default's seeds, but the relaxation variants show
 that one collision's outcome changes with its initial state down to round-off, so that gives
@@ -24,14 +26,18 @@ def curves(path):
 
 
 def cell(g, k, ref):
+    """(value with interval, shift from ref, ratio to ref) as table text."""
     v, ci = g[k], g[f"{k}_ci"]
     if v is None:
-        return f"{g[f'{k}_bound'] or '-'}", "-"
+        return f"{g[f'{k}_bound'] or '-'}", "-", "-"
     text = f"{v:.2f}" + (" [{:.2f}, {:.2f}]".format(*ci) if ci else " (no interval)")
-    if ref[k] is None or not ci or not ref[f"{k}_ci"]:
-        return text, "-"
+    if ref[k] is None:
+        return text, "-", "-"
+    ratio = f"{v / ref[k]:.2f}"
+    if not ci or not ref[f"{k}_ci"]:
+        return text, f"{v - ref[k]:+.2f} (no interval)", ratio
     clear = ci[1] < ref[f"{k}_ci"][0] or ci[0] > ref[f"{k}_ci"][1]
-    return text, f"{v - ref[k]:+.2f}" + (" (clear)" if clear else "")
+    return text, f"{v - ref[k]:+.2f}" + (" (clear)" if clear else ""), ratio
 
 
 def plot(rows, path):
@@ -57,23 +63,35 @@ def plot(rows, path):
     fig.savefig(path, dpi=120)
 
 
-def main(paths):
-    out = None
-    if "--plot" in paths:
-        i = paths.index("--plot")
-        out, paths = paths[i + 1], paths[:i] + paths[i + 2:]
-    default = [g for c, g, n in curves(paths[0]) if g["geometry"] == "sph-sph" and n == 1000][0]
-    print("| variant | replicas | v_fu [m/s], 95 % interval | shift | v_gr [m/s], 95 % interval | shift |")
-    print("|---|---|---|---|---|---|")
+def option(args, name, default):
+    if name not in args:
+        return default, args
+    i = args.index(name)
+    return args[i + 1], args[:i] + args[i + 2:]
+
+
+def label(campaign, g):
+    parts = [] if g["geometry"] == "sph-sph" else [g["geometry"]]
+    parts += [f"{k.split('.')[-1]} = {v}" for k, v in (g["sweep"] or {}).items()]
+    return f"{campaign}: " + ", ".join(parts) if parts else campaign
+
+
+def main(args):
+    out, args = option(args, "--plot", None)
+    n_grains, paths = option(args, "--n", "1000")
+    n_grains = int(n_grains)
+    default = [g for c, g, n in curves(paths[0]) if g["geometry"] == "sph-sph" and n == n_grains][0]
+    print("| variant | replicas | v_fu [m/s], 95 % interval | shift | ratio | v_gr [m/s], 95 % interval | shift | ratio |")
+    print("|---|---|---|---|---|---|---|---|")
     rows = [(paths[0], default, "default")] + [
-        (p, g, f"{c}: " + ", ".join(f"{k.split('.')[-1]} = {v}" for k, v in g["sweep"].items()) if g["sweep"] else c)
-        for p in paths[1:] for c, g, n in curves(p) if g["geometry"] == "sph-sph" and n == 1000]
-    for _, g, label in rows:
-        fu, fu_shift = cell(g, "v_fu", default)
-        gr, gr_shift = cell(g, "v_gr", default)
+        (p, g, label(c, g)) for p in paths[1:] for c, g, n in curves(p) if n == n_grains]
+    for _, g, name in rows:
+        cells = [*cell(g, "v_fu", default), *cell(g, "v_gr", default)]
+        if name == "default":
+            cells = [cells[0], "", "", cells[3], "", ""]
         counts = sorted(set(g["replicas"].values())) or [0]
         reps = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
-        print(f"| {label} | {reps} | {fu} | {fu_shift if label != 'default' else ''} | {gr} | {gr_shift if label != 'default' else ''} |")
+        print(f"| {name} | {reps} | " + " | ".join(cells) + " |")
     if out:
         plot(rows, out)
 
