@@ -47,17 +47,25 @@ JobAcctGatherType=jobacct_gather/none
 AccountingStorageType=$ACCT
 AccountingStorageHost=localhost
 JobCompType=jobcomp/none
+# one GPU by count alone (no device file, so no gres.conf): lets --gpus-per-node=1 jobs schedule,
+# for the GPU batches' Slurm path under numba's CUDA simulator (tests/test_slurm.py)
+GresTypes=gpu
 MinJobAge=3600
 EnforcePartLimits=ALL
 KillWait=5
 SlurmdTimeout=30
 InactiveLimit=0
-NodeName=$NODE NodeAddr=127.0.0.1 CPUs=$CPUS RealMemory=$MEM State=UNKNOWN
+NodeName=$NODE NodeAddr=127.0.0.1 CPUs=$CPUS RealMemory=$MEM Gres=gpu:1 State=UNKNOWN
 PartitionName=debug Nodes=$NODE Default=YES MaxTime=INFINITE State=UP
 CONF
 changed=0
 if ! cmp -s "$conf" /etc/slurm/slurm.conf; then cp "$conf" /etc/slurm/slurm.conf; changed=1; fi
 rm -f "$conf"
+# the GPU's device file: /dev/null stands in (Slurm counts a gpu only with a File; nothing opens it)
+gres_changed=0
+if [ "$(cat /etc/slurm/gres.conf 2>/dev/null)" != "Name=gpu File=/dev/null" ]; then
+  echo "Name=gpu File=/dev/null" > /etc/slurm/gres.conf; gres_changed=1
+fi
 
 # munge (the Debian postinst normally creates /etc/munge/munge.key)
 if [ ! -s /etc/munge/munge.key ]; then
@@ -104,6 +112,9 @@ fi
 
 if alive /run/slurm/slurmctld.pid && alive /run/slurm/slurmd.pid; then
   [ "$changed" = 1 ] && scontrol reconfigure
+  if [ "$gres_changed" = 1 ]; then  # slurmd reads gres.conf only when it starts
+    kill "$(cat /run/slurm/slurmd.pid)"; while alive /run/slurm/slurmd.pid; do sleep 0.2; done; slurmd
+  fi
 else
   alive /run/slurm/slurmctld.pid || slurmctld       # daemonizes
   alive /run/slurm/slurmd.pid || slurmd             # daemonizes

@@ -289,6 +289,7 @@ class Cluster:
     parallelism = typer.Option(None, "--array-parallelism", min=1, help="at most this many runs at once")
     sbatch = typer.Option(None, "--sbatch-arg", help="extra sbatch flag, long form --name=value (repeatable)")
     wait = typer.Option(True, "--wait/--no-wait", help="wait for the Slurm jobs, or return once submitted")
+    gpus = typer.Option(None, "--gpus-per-job", min=0, help="with --device cuda: GPUs per Slurm job, one batch each [default: 1]")
 
 
 ThreadsOpt = typer.Option(1, "--threads", min=1, help="numba threads per run (local executor); workers × threads must not exceed the cores")
@@ -296,18 +297,27 @@ DeviceOpt = typer.Option(Device.cpu, "--device", help="cpu, or cuda: runs in bat
 BatchOpt = typer.Option(None, "--batch", min=1, help="with --device cuda: runs per batch [default: as many as fit the GPU's memory, at most 72]")
 
 
-def _device(device, batch, executor, threads) -> dict:
-    """Check --device and --batch before anything is stored; the executor options they add."""
+def _device(device, batch, executor, threads, gpus_per_job=None) -> dict:
+    """Check --device, --batch and --gpus-per-job before anything is stored; the executor
+    options they add."""
     if device is Device.cpu:
-        if batch is not None:
-            raise UserError("--batch: a GPU option; expected --device cuda with it")
+        given = [n for n, v in (("--batch", batch), ("--gpus-per-job", gpus_per_job)) if v is not None]
+        if given:
+            raise UserError(f"{given[0]}: a GPU option; expected --device cuda with it")
         return {}
+    if executor is Executor.slurm:  # --cpus-per-run gives the job's CPUs (its host threads)
+        if batch is None:  # the GPU whose memory would set it is the job's, not this machine's
+            raise UserError("--batch: expected with --executor slurm --device cuda (runs per GPU job)")
+        from importlib.util import find_spec
+        if find_spec("numba_cuda") is None:
+            raise UserError("--device cuda: the package numba-cuda is not installed "
+                            "(pip install 'dustcollide[cuda]')")
+        return {"device": "cuda", "batch": batch, "gpus_per_job": 1 if gpus_per_job is None else gpus_per_job}
+    if gpus_per_job is not None:
+        raise UserError("--gpus-per-job: a Slurm option; expected --executor slurm with it")
     if threads > 1:
         raise UserError(f"--threads {threads} with --device cuda: expected 1 (a GPU run uses no "
                         f"numba threads)")
-    if executor is Executor.slurm:
-        raise UserError("--device cuda with --executor slurm: GPU jobs on Slurm are not available "
-                        "yet; expected --executor local on a machine with the GPU")
     from dustcollide.kernel.gpu import unusable
     why = unusable()
     if why:
@@ -442,12 +452,13 @@ def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optio
         partition: Optional[str] = Cluster.partition, account: Optional[str] = Cluster.account,
         time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
         mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
-        sbatch_arg: Optional[List[str]] = Cluster.sbatch, wait: bool = Cluster.wait):
+        sbatch_arg: Optional[List[str]] = Cluster.sbatch, wait: bool = Cluster.wait,
+        gpus_per_job: Optional[int] = Cluster.gpus):
     """Plan if needed, then run every run not yet done (done runs are skipped)."""
     db = _db(db)
     options, threads = _options(executor, workers, threads, partition, account, time, cpus_per_run,
                                 mem_gb, array_parallelism, sbatch_arg, wait)
-    options = {**(options or {}), **_device(device, batch, executor, threads)}
+    options = {**(options or {}), **_device(device, batch, executor, threads, gpus_per_job)}
     _preflight_run(spec, db, workdir, retry_limit, rename)
     cs, _, engine, _, _ = _plan(spec, db, workdir, rename, retry_limit=retry_limit)
     counts = _execute_rounds(engine, db, workdir, [cs.name], executor, workers, as_json,
@@ -499,11 +510,12 @@ def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers"
            time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
            mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
            sbatch_arg: Optional[List[str]] = Cluster.sbatch, wait: bool = Cluster.wait,
+           gpus_per_job: Optional[int] = Cluster.gpus,
            rebuild: bool = typer.Option(False, "--rebuild", help="recreate a lost database from the run folders (their campaign.json, checkpoints and outcomes) first")):
     """Finish interrupted, pending and failed runs from their checkpoints."""
     options, threads = _options(executor, workers, threads, partition, account, time, cpus_per_run,
                                 mem_gb, array_parallelism, sbatch_arg, wait)
-    options = {**(options or {}), **_device(device, batch, executor, threads)}
+    options = {**(options or {}), **_device(device, batch, executor, threads, gpus_per_job)}
     from dustcollide.campaign.db import Campaign, Run, open_database
     from sqlalchemy import select
     from sqlalchemy.orm import Session

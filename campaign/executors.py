@@ -169,32 +169,53 @@ def _checkpoint_step(workdir: Path) -> int:
         return -1
 
 
+def _log_attempt(workdir: Path) -> None:
+    """Each start of a Slurm job appends a line to <workdir>/slurm/attempts.jsonl: job id, host,
+    the checkpoint step the run starts from."""
+    (workdir / "slurm").mkdir(parents=True, exist_ok=True)
+    job = os.environ.get("SLURM_ARRAY_JOB_ID")
+    job = (f"{job}_{os.environ.get('SLURM_ARRAY_TASK_ID')}" if job
+           else os.environ.get("SLURM_JOB_ID", ""))
+    entry = {"job": job, "host": socket.gethostname(), "started": time.time(),
+             "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", 0) or 0),
+             "resumed_from_step": _checkpoint_step(workdir)}
+    with open(workdir / "slurm" / "attempts.jsonl", "a") as fh:
+        fh.write(json.dumps(entry) + "\n")
+
+
 class SlurmRun(_Checkpointable):
     """What a Slurm job runs: one run in its folder, resumed from its checkpoint if any.
 
     On timeout or preemption submitit calls checkpoint() (SIGUSR2, signal_delay_s before the
     limit) and requeues the job with the same callable; the worker then resumes from the last
-    checkpoint.npz. Each start appends a line to <workdir>/slurm/attempts.jsonl (job id, host,
-    the checkpoint step it started from). It never opens the database.
+    checkpoint.npz. Each start is logged (_log_attempt). It never opens the database.
     """
 
     def __call__(self, spec_json, workdir, cache_dir, threads):
         from dustcollide.campaign.worker import run_one
-        wd = Path(workdir)
-        (wd / "slurm").mkdir(parents=True, exist_ok=True)
-        job = os.environ.get("SLURM_ARRAY_JOB_ID")
-        job = (f"{job}_{os.environ.get('SLURM_ARRAY_TASK_ID')}" if job
-               else os.environ.get("SLURM_JOB_ID", ""))
-        entry = {"job": job, "host": socket.gethostname(), "started": time.time(),
-                 "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", 0) or 0),
-                 "resumed_from_step": _checkpoint_step(wd)}
-        with open(wd / "slurm" / "attempts.jsonl", "a") as fh:
-            fh.write(json.dumps(entry) + "\n")
+        _log_attempt(Path(workdir))
         return run_one(spec_json, workdir, cache_dir, threads)
 
     def checkpoint(self, spec_json, workdir, cache_dir, threads):
         # the worker checkpoints on its own (checkpoint.npz): requeue the same call
         return _DelayedSubmission(SlurmRun(), spec_json, workdir, cache_dir, threads)
+
+
+class SlurmBatch(_Checkpointable):
+    """What a Slurm GPU job runs: one batch of runs side by side on the job's GPU (run_batch),
+    each resumed from its checkpoint if any; requeued on timeout as SlurmRun is. Returns
+    run_batch's {workdir: outcome path or the reason the run failed}."""
+
+    def __call__(self, items, cache_dir):
+        if os.environ.get("SLURM_CPUS_PER_TASK"):  # the host's threads: the job's CPUs, not the node's
+            os.environ.setdefault("NUMBA_NUM_THREADS", os.environ["SLURM_CPUS_PER_TASK"])
+        from dustcollide.campaign.worker import run_batch
+        for _, wd in items:
+            _log_attempt(Path(wd))
+        return run_batch(items, cache_dir)
+
+    def checkpoint(self, items, cache_dir):
+        return _DelayedSubmission(SlurmBatch(), items, cache_dir)
 
 
 _SLURM_TIME = re.compile(r"^(?:(\d+)-)?(\d+)(?::(\d+))?(?::(\d+))?$")
@@ -265,7 +286,9 @@ def parse_sbatch_args(args) -> dict:
 
 
 class SlurmExecutor:
-    """One Slurm array task per run (one array per submission batch), through submitit.
+    """One Slurm array task per run (one array per submission batch), through submitit; with
+    device="cuda", one array task per GPU batch of up to `batch` runs of one time step and skin,
+    each task asking for `gpus_per_job` GPUs.
 
     submitit's folder is <workroot>/slurm/%j (workroot: the parent of the aggregate cache), and
     each run folder gets a link <workdir>/slurm/<jobid> to its job's files (script, logs, result).
@@ -277,8 +300,9 @@ class SlurmExecutor:
     def __init__(self, workers: int = 1, threads: int = 1, *, partition=None, account=None,
                  time=60, cpus_per_run=1, mem_gb=None, array_parallelism=None, sbatch_args=None,
                  signal_delay_s=90, max_requeue=3, job_name="dustcollide", folder=None,
-                 setup=None, wait=True, poll_s=1.0):
+                 setup=None, wait=True, poll_s=1.0, device="cpu", batch=1, gpus_per_job=1):
         import submitit  # noqa: F401  (fail early with a clear ImportError)
+        self.device, self.batch, self.gpus_per_job = device, max(1, int(batch or 1)), int(gpus_per_job)
         self.partition, self.account = partition, account
         self.time_min = parse_time_min(time)
         self.cpus_per_run = max(1, int(cpus_per_run or 1))
@@ -304,6 +328,8 @@ class SlurmExecutor:
                              else f"{int(float(self.mem_gb) * 1024)}MB")
         if self.array_parallelism:
             params["array_parallelism"] = int(self.array_parallelism)
+        if self.device == "cuda" and self.gpus_per_job > 0:
+            params["gpus_per_node"] = self.gpus_per_job  # one node per job: the job's GPUs
         if self.additional:
             params["additional_parameters"] = dict(self.additional)
         if self.setup:
@@ -318,10 +344,14 @@ class SlurmExecutor:
             return []
         folder = Path(self.folder) if self.folder else Path(items[0][2]).parent / "slurm" / "%j"
         ex = self._executor(folder)
-        with ex.batch():
-            jobs = [ex.submit(SlurmRun(), spec, wd, cache, self.cpus_per_run)
-                    for spec, wd, cache, _ in items]
+        if self.device == "cuda":
+            jobs = self._submit_batches(ex, items)
+        else:
+            with ex.batch():
+                jobs = [ex.submit(SlurmRun(), spec, wd, cache, self.cpus_per_run)
+                        for spec, wd, cache, _ in items]
         for job, (_, wd, _, _) in zip(jobs, items):
+            job = getattr(job, "batch", job)
             link = Path(wd) / "slurm" / str(job.job_id)
             link.parent.mkdir(parents=True, exist_ok=True)
             try:
@@ -331,18 +361,37 @@ class SlurmExecutor:
                 pass  # filesystems without symlinks: the logs stay under the slurm folder
         return jobs
 
+    def _submit_batches(self, ex, items):
+        """One job per batch of up to self.batch runs sharing a time step and skin; a handle per
+        run (its item's order), done once its outcome.json is written or its job is over."""
+        groups = {}
+        for spec, wd, cache, _ in items:
+            groups.setdefault(_control(spec), []).append((spec, str(Path(wd))))
+        batches = [runs[i:i + self.batch] for runs in groups.values()
+                   for i in range(0, len(runs), self.batch)]
+        with ex.batch():
+            jobs = [ex.submit(SlurmBatch(), b, str(items[0][2])) for b in batches]
+        handles = {}
+        for job, b in zip(jobs, batches):
+            for _, wd in b:
+                handles[wd] = _BatchHandle(wd)
+                handles[wd].batch = job
+        return [handles[str(Path(wd))] for _, wd, _, _ in items]
+
     def submit(self, spec_json, workdir, cache_dir, threads):
         return self.submit_batch([(spec_json, workdir, cache_dir, threads)])[0]
 
     @staticmethod
     def owner(job) -> str:
-        return f"{SLURM_OWNER}{job.job_id}"
+        return f"{SLURM_OWNER}{getattr(job, 'batch', job).job_id}"
 
     @staticmethod
     def failure_status(exc) -> str:
-        """The run's function raised: failed; the job ended without a result: interrupted."""
+        """The run's function raised (or its batch said it failed): failed; the job ended without
+        a result: interrupted."""
         from submitit.core.utils import FailedJobError
-        return "failed" if isinstance(exc, FailedJobError) else "interrupted"
+        from dustcollide.campaign.worker import RunFailed
+        return "failed" if isinstance(exc, (FailedJobError, RunFailed)) else "interrupted"
 
     def stop(self):
         pass  # the jobs are the cluster's: they go on; `resume` or `status` ingests them later
@@ -405,6 +454,9 @@ def slurm_job_error(workdir, job_id) -> str | None:
             if outcome == "error":
                 lines = [ln for ln in str(value).splitlines() if ln.strip()]
                 return lines[-1].strip() if lines else "error"
+            if isinstance(value, dict):  # a GPU batch: this run's entry, a path or why it failed
+                got = value.get(str(Path(workdir)))
+                return got if got and not got.endswith("outcome.json") else None
             return None
     return None
 
@@ -416,5 +468,5 @@ def make_executor(kind: str, workers: int, threads: int, device: str = "cpu", ba
     if kind == "local":
         return LocalExecutor(workers, threads)
     if kind == "slurm":
-        return SlurmExecutor(workers, threads, **options)
+        return SlurmExecutor(workers, threads, device=device, batch=batch, **options)
     raise ValueError(f"executor {kind!r}: expected 'local' or 'slurm'")

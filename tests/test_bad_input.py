@@ -262,8 +262,14 @@ COMMANDS = [
      ["--threads 2 with --device cuda: expected 1"]),
     ("resume-batch-without-cuda", ["resume", "--batch", "4", "--db", "DB"],
      ["--batch: a GPU option; expected --device cuda with it"]),
-    ("run-cuda-on-slurm", ["run", SMOKE, "--device", "cuda", "--executor", "slurm", "--db", "DB"],
-     ["--device cuda with --executor slurm"]),
+    ("run-cuda-on-slurm-without-batch", ["run", SMOKE, "--device", "cuda", "--executor", "slurm", "--db", "DB"],
+     ["--batch: expected with --executor slurm --device cuda"]),
+    ("run-gpus-per-job-without-cuda", ["run", SMOKE, "--executor", "slurm", "--gpus-per-job", "1", "--db", "DB"],
+     ["--gpus-per-job: a GPU option; expected --device cuda with it"]),
+    ("resume-gpus-per-job-local", ["resume", "--device", "cuda", "--gpus-per-job", "1", "--db", "DB"],
+     ["--gpus-per-job: a Slurm option; expected --executor slurm with it"]),
+    ("run-negative-gpus-per-job", ["run", SMOKE, "--device", "cuda", "--executor", "slurm", "--batch", "2",
+                                   "--gpus-per-job", "-1", "--db", "DB"], ["--gpus-per-job"]),
 ]
 
 

@@ -202,3 +202,92 @@ def test_slurm_search_submits_one_array_per_round(tmp_path):
     con.close()
     arrays = sorted(velocity_rounds.values(), key=min)
     assert len(arrays) >= 2 and sorted(arrays[0]) == [0.25, 2.0, 4.0]   # round 1 is the first array
+
+
+GPU_SPEC = {"name": "slurm-gpu", "aggregates": {"n_grains": 10, "filling_factor": 0.24, "seed": 7},
+            "relaxation": {"drag_duration": 0.02e-6, "free_duration": 0.005e-6},
+            "geometries": ["sph-sph"], "velocities": [5.0, 10.0, 20.0],
+            "run": {"duration": 0.015e-6, "checkpoint_interval": 0.005e-6,
+                    "output_interval": 0.0025e-6, "gap": 2.0e-9}}
+
+
+def gpu_spec(path: Path, **run) -> Path:
+    spec = json.loads(json.dumps(GPU_SPEC))
+    spec["run"].update(run)
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def test_slurm_gpu_batches_under_the_simulator(tmp_path, monkeypatch):
+    """`--executor slurm --device cuda --batch 2`: one GPU job (asking for its GPU) per batch of
+    two runs, under numba's CUDA simulator in the jobs (the driver's environment, which Slurm
+    passes on); the stored outcomes are the CPU's, bit for bit."""
+    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
+    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
+    path = gpu_spec(tmp_path / "gpu.yaml")
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    cli("run", path, db=local)
+    copy_cache(local, slurm)
+    out = json.loads(cli("run", path, "--executor", "slurm", "--device", "cuda", "--batch", "2",
+                         "--json", db=slurm).stdout)
+    assert out["ran"]["done"] == 3 and out["ran"]["failed"] == 0
+    assert outcomes(slurm) == outcomes(local)
+    con = sqlite3.connect(slurm)
+    runs = con.execute("SELECT workdir, json_extract(provenance, '$.batch'), "
+                       "json_extract(provenance, '$.device') FROM runs ORDER BY velocity").fetchall()
+    con.close()
+    jobs = []
+    for workdir, batch, device in runs:
+        (attempt,) = [json.loads(x) for x in (Path(workdir) / "slurm" / "attempts.jsonl").read_text().splitlines()]
+        jobs.append((attempt["job"], batch))
+        assert device == "CUDA simulator"
+        array = attempt["job"].split("_")[0]  # the array's sbatch script, in submitit's folder
+        script = Path(workdir).parents[1] / "slurm" / array / f"{array}_submission.sh"
+        assert "#SBATCH --gpus-per-node=1" in script.read_text()
+    assert jobs[0] == (jobs[1][0], 2) and jobs[1][1] == 2      # the first two runs: one job
+    assert jobs[2][1] == 1 and jobs[2][0] != jobs[0][0]         # the third: a batch of its own
+    # without --batch the driver cannot size a batch for a GPU it does not see
+    res = cli("run", path, "--executor", "slurm", "--device", "cuda", db=slurm, check=False)
+    assert res.returncode == 2 and "--batch" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_slurm_gpu_batch_killed_then_resumed(tmp_path, monkeypatch):
+    """A GPU batch job killed after its first checkpoints: `status` marks its runs interrupted,
+    and `resume --executor slurm --device cuda` finishes both from their checkpoints, in one new
+    batch, with the CPU's outcomes."""
+    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
+    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
+    # 2 runs × 20 grains × 1000 steps in the simulator: killed after the first checkpoints (100 steps)
+    path = gpu_spec(tmp_path / "gpu.yaml", duration=0.05e-6, checkpoint_interval=0.005e-6)
+    spec = yaml.safe_load(path.read_text())
+    spec["velocities"] = [5.0, 20.0]
+    path.write_text(yaml.safe_dump(spec))
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    cli("run", path, db=local)
+    copy_cache(local, slurm)
+    gpu = ("--executor", "slurm", "--device", "cuda", "--batch", "2", "--gpus-per-job", "0")
+    out = json.loads(cli("run", path, *gpu, "--no-wait", "--json", db=slurm).stdout)
+    assert out["ran"]["submitted"] == 2 and out["ran"]["waiting"] == 2
+    con = sqlite3.connect(slurm)
+    held = con.execute("SELECT lease_owner, workdir FROM runs").fetchall()
+    con.close()
+    owners = {o for o, _ in held}
+    assert len(owners) == 1 and owners.pop().startswith("slurm:")  # both runs: one job
+    job = held[0][0].removeprefix("slurm:")
+    _wait(lambda: all((Path(w) / "checkpoint.npz").exists() for _, w in held), 180, "both checkpoints")
+    subprocess.run(["scancel", "--signal=KILL", "--full", job], check=True)
+    _wait(lambda: _state(job) not in ("RUNNING", "COMPLETING", "PENDING", ""), 60, "the kill")
+    assert not any((Path(w) / "outcome.json").exists() for _, w in held), "finished before the kill"
+    counts = json.loads(cli("status", "--json", db=slurm).stdout)["campaigns"]["slurm-gpu"]
+    assert counts["interrupted"] == 2
+    res = json.loads(cli("resume", *gpu, "--json", db=slurm).stdout)
+    assert res["ran"]["done"] == 2 and res["ran"]["failed"] == 0
+    assert outcomes(slurm) == outcomes(local)
+    for _, w in held:
+        first, second = [json.loads(x) for x in (Path(w) / "slurm" / "attempts.jsonl").read_text().splitlines()]
+        assert first["resumed_from_step"] == 0 and second["resumed_from_step"] > 0
+        assert first["job"] == job and second["job"] != job
