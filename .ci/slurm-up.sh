@@ -47,8 +47,8 @@ JobAcctGatherType=jobacct_gather/none
 AccountingStorageType=$ACCT
 AccountingStorageHost=localhost
 JobCompType=jobcomp/none
-# one GPU by count alone (no device file, so no gres.conf): lets --gpus-per-node=1 jobs schedule,
-# for the GPU batches' Slurm path under numba's CUDA simulator (tests/test_slurm.py)
+# one GPU (its gres.conf below): lets --gpus-per-node=1 jobs schedule, for the GPU batches'
+# Slurm path under numba's CUDA simulator (tests/test_slurm.py)
 GresTypes=gpu
 MinJobAge=3600
 EnforcePartLimits=ALL

@@ -289,7 +289,7 @@ class Cluster:
     parallelism = typer.Option(None, "--array-parallelism", min=1, help="at most this many runs at once")
     sbatch = typer.Option(None, "--sbatch-arg", help="extra sbatch flag, long form --name=value (repeatable)")
     wait = typer.Option(True, "--wait/--no-wait", help="wait for the Slurm jobs, or return once submitted")
-    gpus = typer.Option(None, "--gpus-per-job", min=0, help="with --device cuda: GPUs per Slurm job, one batch each [default: 1]")
+    gpus = typer.Option(None, "--gpus-per-job", min=0, max=1, help="with --device cuda: GPUs per Slurm job (one batch each, on one GPU; 0 for the CUDA simulator) [default: 1]")
 
 
 ThreadsOpt = typer.Option(1, "--threads", min=1, help="numba threads per run (local executor); workers × threads must not exceed the cores")

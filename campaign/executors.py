@@ -93,14 +93,38 @@ class _BatchHandle:
         return self.batch is not None and (self.batch.done() or (Path(self.workdir) / "outcome.json").exists())
 
     def result(self):
-        from dustcollide.campaign.worker import RunFailed
+        from dustcollide.campaign.worker import FailedInBatch, RunFailed
         outcome = Path(self.workdir) / "outcome.json"
         if outcome.exists():  # finished, whatever became of the batch after it
             return str(outcome)
         got = self.batch.result().get(self.workdir)  # raises what the batch raised
-        if got is None or not got.endswith("outcome.json"):
-            raise RunFailed(got or "the batch ended without this run")
+        if got is None:
+            raise RunFailed("the batch ended without this run")
+        if not got.endswith("outcome.json"):
+            raise FailedInBatch(got)
         return got
+
+
+class _JobOnce:
+    """A Slurm job whose result all runs of its batch share, read once: submitit waits up to
+    15 s for a missing result file on every call."""
+
+    def __init__(self, job):
+        self.job, self.job_id, self.paths, self._got = job, job.job_id, job.paths, None
+
+    def done(self):
+        return self._got is not None or self.job.done()
+
+    def result(self):
+        if self._got is None:
+            try:
+                self._got = (True, self.job.result())
+            except Exception as exc:
+                self._got = (False, exc)
+        ok, value = self._got
+        if ok:
+            return value
+        raise value
 
 
 class CudaExecutor(_OwnPool):
@@ -208,10 +232,11 @@ class SlurmBatch(_Checkpointable):
 
     def __call__(self, items, cache_dir):
         if os.environ.get("SLURM_CPUS_PER_TASK"):  # the host's threads: the job's CPUs, not the node's
-            os.environ.setdefault("NUMBA_NUM_THREADS", os.environ["SLURM_CPUS_PER_TASK"])
+            os.environ["NUMBA_NUM_THREADS"] = os.environ["SLURM_CPUS_PER_TASK"]
         from dustcollide.campaign.worker import run_batch
         for _, wd in items:
-            _log_attempt(Path(wd))
+            if not (Path(wd) / "outcome.json").exists():  # a requeued batch: its finished runs stay
+                _log_attempt(Path(wd))
         return run_batch(items, cache_dir)
 
     def checkpoint(self, items, cache_dir):
@@ -253,7 +278,8 @@ def parse_time_min(value) -> int:
 _OWN_SBATCH = {"time": "--time", "t": "--time", "partition": "--partition", "p": "--partition",
                "account": "--account", "A": "--account", "cpus_per_task": "--cpus-per-run",
                "mem": "--mem-gb", "array": "--array-parallelism", "job_name": "",
-               "output": "", "error": "", "signal": "", "open_mode": ""}
+               "output": "", "error": "", "signal": "", "open_mode": "",
+               "gpus_per_node": "--gpus-per-job", "gpus": "--gpus-per-job"}
 
 
 def parse_sbatch_args(args) -> dict:
@@ -288,7 +314,7 @@ def parse_sbatch_args(args) -> dict:
 class SlurmExecutor:
     """One Slurm array task per run (one array per submission batch), through submitit; with
     device="cuda", one array task per GPU batch of up to `batch` runs of one time step and skin,
-    each task asking for `gpus_per_job` GPUs.
+    each task asking for `gpus_per_job` GPUs (1, the one a batch uses, or 0 for the CUDA simulator).
 
     submitit's folder is <workroot>/slurm/%j (workroot: the parent of the aggregate cache), and
     each run folder gets a link <workdir>/slurm/<jobid> to its job's files (script, logs, result).
@@ -372,7 +398,7 @@ class SlurmExecutor:
         with ex.batch():
             jobs = [ex.submit(SlurmBatch(), b, str(items[0][2])) for b in batches]
         handles = {}
-        for job, b in zip(jobs, batches):
+        for job, b in zip(map(_JobOnce, jobs), batches):
             for _, wd in b:
                 handles[wd] = _BatchHandle(wd)
                 handles[wd].batch = job
@@ -390,8 +416,8 @@ class SlurmExecutor:
         """The run's function raised (or its batch said it failed): failed; the job ended without
         a result: interrupted."""
         from submitit.core.utils import FailedJobError
-        from dustcollide.campaign.worker import RunFailed
-        return "failed" if isinstance(exc, (FailedJobError, RunFailed)) else "interrupted"
+        from dustcollide.campaign.worker import FailedInBatch
+        return "failed" if isinstance(exc, (FailedJobError, FailedInBatch)) else "interrupted"
 
     def stop(self):
         pass  # the jobs are the cluster's: they go on; `resume` or `status` ingests them later

@@ -83,8 +83,9 @@ def _slurm_job(owner: str | None) -> str | None:
 
 def reclaim_stale(engine, counts=None) -> int:
     """Runs marked running whose driver (or Slurm job) is gone: ingested if their outcome exists,
-    else interrupted (their checkpoints stay). Runs whose Slurm job is queued or running, or whose
-    job state cannot be asked right now, are left alone. Returns how many runs changed."""
+    else interrupted (their checkpoints stay). A Slurm run's outcome is ingested as soon as it
+    exists; the other runs whose Slurm job is queued or running, or whose job state cannot be
+    asked right now, are left alone. Returns how many runs changed."""
     n = 0
     slurm_rows = []
     with Session(engine) as s, s.begin():
@@ -95,15 +96,10 @@ def reclaim_stale(engine, counts=None) -> int:
             elif _owner_dead(run.lease_owner) or (run.lease_expires or 0) < time.time():
                 run.status, run.lease_owner, run.lease_expires = "interrupted", None, None
                 n += 1
-    if not slurm_rows:
-        return n
-    try:
-        states = slurm_states(job for *_, job in slurm_rows)
-    except SlurmUnavailable:
-        return n  # never reclaim what may still be running
+    unfinished = []
     for run_id, key, workdir, job in slurm_rows:
-        if states.get(job) in SLURM_LIVE:
-            continue
+        # a finished run's outcome (written atomically, last) is ingested even while its job is
+        # live: a GPU batch's job goes on after some of its runs are done
         outcome = Path(workdir) / "outcome.json"
         if outcome.exists():
             try:
@@ -114,6 +110,16 @@ def reclaim_stale(engine, counts=None) -> int:
                 continue
             except RunFailed:
                 outcome.unlink()
+        unfinished.append((run_id, key, workdir, job))
+    if not unfinished:
+        return n
+    try:
+        states = slurm_states(job for *_, job in unfinished)
+    except SlurmUnavailable:
+        return n  # never reclaim what may still be running
+    for run_id, key, workdir, job in unfinished:
+        if states.get(job) in SLURM_LIVE:
+            continue
         error = slurm_job_error(workdir, job)
         with Session(engine) as s, s.begin():  # only if still held by that job
             res = s.execute(update(Run).where(Run.id == run_id, Run.lease_owner == f"{SLURM_OWNER}{job}")
@@ -216,7 +222,7 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
             retry_limit=RETRY_LIMIT, progress=None, executor_options=None, threads=1,
             device="cpu", batch=None) -> dict:
     """Run everything runnable; returns counts {'done', 'failed', 'interrupted'} (with Slurm also
-    'submitted': the jobs submitted, and 'waiting': those left to the cluster when not waiting).
+    'submitted': the runs submitted, and 'waiting': those left to the cluster when not waiting).
 
     executor="slurm": executor_options go to campaign.executors.SlurmExecutor (partition, account,
     time, cpus_per_run, mem_gb, array_parallelism, sbatch_args, wait, ...). With wait=False the

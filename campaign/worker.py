@@ -31,6 +31,10 @@ class RunFailed(RuntimeError):
     """A run that cannot finish: numerical failure, or an unreadable run file."""
 
 
+class FailedInBatch(RunFailed):
+    """A run that its GPU batch reported failed (the batch itself went on)."""
+
+
 def write_atomic(path: Path, text: str) -> None:
     with atomic_file(path, "w") as fh:
         fh.write(text)

@@ -268,8 +268,10 @@ COMMANDS = [
      ["--gpus-per-job: a GPU option; expected --device cuda with it"]),
     ("resume-gpus-per-job-local", ["resume", "--device", "cuda", "--gpus-per-job", "1", "--db", "DB"],
      ["--gpus-per-job: a Slurm option; expected --executor slurm with it"]),
-    ("run-negative-gpus-per-job", ["run", SMOKE, "--device", "cuda", "--executor", "slurm", "--batch", "2",
-                                   "--gpus-per-job", "-1", "--db", "DB"], ["--gpus-per-job"]),
+    ("run-two-gpus-per-job", ["run", SMOKE, "--device", "cuda", "--executor", "slurm", "--batch", "2",
+                              "--gpus-per-job", "2", "--db", "DB"], ["--gpus-per-job", "less than or equal to 1"]),
+    ("run-sbatch-gpus", ["run", SMOKE, "--executor", "slurm", "--sbatch-arg=--gpus-per-node=2", "--db", "DB"],
+     ["dustcollide sets --gpus-per-node itself; use --gpus-per-job"]),
 ]
 
 

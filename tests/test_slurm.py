@@ -221,19 +221,26 @@ def gpu_spec(path: Path, **run) -> Path:
 def test_slurm_gpu_batches_under_the_simulator(tmp_path, monkeypatch):
     """`--executor slurm --device cuda --batch 2`: one GPU job (asking for its GPU) per batch of
     two runs, under numba's CUDA simulator in the jobs (the driver's environment, which Slurm
-    passes on); the stored outcomes are the CPU's, bit for bit."""
+    passes on); the stored outcomes are the CPU's, bit for bit. A run that fails in its batch
+    (2000 m/s: an overlap past the safe bound) is stored as failed with its reason, as on the CPU."""
     pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
     monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
     path = gpu_spec(tmp_path / "gpu.yaml")
+    spec = yaml.safe_load(path.read_text())
+    spec["velocities"] = [5.0, 10.0, 20.0, 2000.0]
+    path.write_text(yaml.safe_dump(spec))
     (tmp_path / "local").mkdir()
     (tmp_path / "slurm").mkdir()
     local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
-    cli("run", path, db=local)
+    assert cli("run", path, "--retry-limit", "1", db=local, check=False).returncode == 1
     copy_cache(local, slurm)
-    out = json.loads(cli("run", path, "--executor", "slurm", "--device", "cuda", "--batch", "2",
-                         "--json", db=slurm).stdout)
-    assert out["ran"]["done"] == 3 and out["ran"]["failed"] == 0
+    res = cli("run", path, "--executor", "slurm", "--device", "cuda", "--batch", "2", "--retry-limit", "1",
+              "--json", db=slurm, check=False)
+    out = json.loads(res.stdout)
+    assert res.returncode == 1 and out["ran"]["done"] == 3 and out["ran"]["failed"] == 1
     assert outcomes(slurm) == outcomes(local)
+    (failed,) = out["failed"]
+    assert failed["velocity"] == 2000.0 and "exceeds the safe bound" in failed["error"]
     con = sqlite3.connect(slurm)
     runs = con.execute("SELECT workdir, json_extract(provenance, '$.batch'), "
                        "json_extract(provenance, '$.device') FROM runs ORDER BY velocity").fetchall()
@@ -242,12 +249,12 @@ def test_slurm_gpu_batches_under_the_simulator(tmp_path, monkeypatch):
     for workdir, batch, device in runs:
         (attempt,) = [json.loads(x) for x in (Path(workdir) / "slurm" / "attempts.jsonl").read_text().splitlines()]
         jobs.append((attempt["job"], batch))
-        assert device == "CUDA simulator"
         array = attempt["job"].split("_")[0]  # the array's sbatch script, in submitit's folder
         script = Path(workdir).parents[1] / "slurm" / array / f"{array}_submission.sh"
         assert "#SBATCH --gpus-per-node=1" in script.read_text()
-    assert jobs[0] == (jobs[1][0], 2) and jobs[1][1] == 2      # the first two runs: one job
-    assert jobs[2][1] == 1 and jobs[2][0] != jobs[0][0]         # the third: a batch of its own
+    assert [d for _, _, d in runs[:3]] == ["CUDA simulator"] * 3
+    assert jobs[0] == (jobs[1][0], 2) and jobs[1][1] == 2      # 5 and 10 m/s: one job
+    assert jobs[2][1] == 2 and jobs[2][0] == jobs[3][0] != jobs[0][0]   # 20 and 2000 m/s: the next
     # without --batch the driver cannot size a batch for a GPU it does not see
     res = cli("run", path, "--executor", "slurm", "--device", "cuda", db=slurm, check=False)
     assert res.returncode == 2 and "--batch" in res.stderr and "Traceback" not in res.stderr
@@ -287,7 +294,13 @@ def test_slurm_gpu_batch_killed_then_resumed(tmp_path, monkeypatch):
     res = json.loads(cli("resume", *gpu, "--json", db=slurm).stdout)
     assert res["ran"]["done"] == 2 and res["ran"]["failed"] == 0
     assert outcomes(slurm) == outcomes(local)
+    seconds = set()
     for _, w in held:
         first, second = [json.loads(x) for x in (Path(w) / "slurm" / "attempts.jsonl").read_text().splitlines()]
         assert first["resumed_from_step"] == 0 and second["resumed_from_step"] > 0
         assert first["job"] == job and second["job"] != job
+        seconds.add(second["job"])
+    assert len(seconds) == 1  # resumed together, in one new batch
+    con = sqlite3.connect(slurm)
+    assert [b for (b,) in con.execute("SELECT json_extract(provenance, '$.batch') FROM runs")] == [2, 2]
+    con.close()
