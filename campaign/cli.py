@@ -308,10 +308,10 @@ def _device(device, batch, executor, threads, gpus_per_job=None) -> dict:
     if executor is Executor.slurm:  # --cpus-per-run gives the job's CPUs (its host threads)
         if batch is None:  # the GPU whose memory would set it is the job's, not this machine's
             raise UserError("--batch: expected with --executor slurm --device cuda (runs per GPU job)")
-        from importlib.util import find_spec
-        if find_spec("numba_cuda") is None:
-            raise UserError("--device cuda: the package numba-cuda is not installed "
-                            "(pip install 'dustcollide[cuda]')")
+        from dustcollide.kernel.gpu import unusable
+        why = unusable(probe_device=False)  # the jobs' GPUs are not this machine's to probe
+        if why:
+            raise UserError(f"--device cuda: {why}")
         return {"device": "cuda", "batch": batch, "gpus_per_job": 1 if gpus_per_job is None else gpus_per_job}
     if gpus_per_job is not None:
         raise UserError("--gpus-per-job: a Slurm option; expected --executor slurm with it")

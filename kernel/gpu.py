@@ -79,13 +79,14 @@ def _probe() -> dict:
         return {"error": "CUDA is not usable here: " + ((res.stderr.strip().splitlines() or ["no answer"])[-1])}
 
 
-def unusable() -> str | None:
-    """Why --device cuda cannot run here (a missing package, driver or device), or None."""
+def unusable(probe_device: bool = True) -> str | None:
+    """Why --device cuda cannot run here (a missing package, driver or device), or None.
+    probe_device=False asks for the package only (the GPU is another machine's: a Slurm job's)."""
     try:
         import numba_cuda  # noqa: F401  (numba's own numba.cuda is deprecated and lacks the toolkit wheels)
     except ImportError:
         return "the package numba-cuda is not installed (pip install 'dustcollide[cuda]')"
-    if simulator():
+    if simulator() or not probe_device:
         return None
     return _probe().get("error")
 
