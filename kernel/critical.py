@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Crossing", "crossing", "critical_velocities", "FUSION_LEVEL", "GROWTH_LEVEL", "MAX_GAP",
+__all__ = ["Crossing", "crossing", "critical_velocities", "critical_ratio", "FUSION_LEVEL", "GROWTH_LEVEL", "MAX_GAP",
            "BOOT_METHODS"]
 
 FUSION_LEVEL = 1.5
@@ -281,6 +281,30 @@ def _interval(vs, reps, mean, point: Crossing, c: np.ndarray | None, level: floa
     return res
 
 
+def _check(ci: float, method: str, max_gap: float) -> None:
+    if method not in BOOT_METHODS:
+        raise ValueError(f"method {method!r}: expected one of {BOOT_METHODS}")
+    if not 0 < ci < 1:
+        raise ValueError(f"ci {ci!r}: the confidence level must lie between 0 and 1")
+    if not max_gap > 0:
+        raise ValueError(f"max_gap {max_gap!r}: must be positive")
+
+
+def _levels(vs, reps, n_boot: int, rng: np.random.Generator, ci: float, method: str, max_gap: float):
+    """Mean curve, point crossings, resampled crossings (None: no bootstrap) and interval entries,
+    per level name."""
+    mean = np.array([r.mean() for r in reps])
+    levels = {"v_fu": FUSION_LEVEL, "v_gr": GROWTH_LEVEL}
+    point = {k: crossing(vs, mean, lev, max_gap) for k, lev in levels.items()}
+    boot = None
+    if n_boot > 0 and max(r.size for r in reps) >= 2:
+        boot = _boot_means(reps, int(n_boot), rng, method)
+    resampled = {k: None if boot is None else _first_crossings(vs, boot, lev)[0] for k, lev in levels.items()}
+    intervals = {k: _interval(vs, reps, mean, point[k], resampled[k], lev, k, ci, method)
+                 for k, lev in levels.items()}
+    return mean, point, resampled, intervals
+
+
 def critical_velocities(velocities, growth_ratios_per_replica=None, n_boot: int = 1000, seed: int = 0,
                         ci: float = 0.95, method: str = "t", max_gap: float = MAX_GAP) -> dict:
     """v_fu and v_gr from the replica-mean n_gr curve, with a bootstrap interval over replicas.
@@ -291,31 +315,16 @@ def critical_velocities(velocities, growth_ratios_per_replica=None, n_boot: int 
     docstring), `max_gap` the widest bracket [m/s] interpolated without a gap flag.
     Returns plain Python types; see out["intervals"] for the interval, bound and counts per level.
     """
-    if method not in BOOT_METHODS:
-        raise ValueError(f"method {method!r}: expected one of {BOOT_METHODS}")
-    if not 0 < ci < 1:
-        raise ValueError(f"ci {ci!r}: the confidence level must lie between 0 and 1")
-    if not max_gap > 0:
-        raise ValueError(f"max_gap {max_gap!r}: must be positive")
+    _check(ci, method, max_gap)
     vs, reps = _replicas(velocities, growth_ratios_per_replica)
-    mean = np.array([r.mean() for r in reps])
-    levels = {"v_fu": FUSION_LEVEL, "v_gr": GROWTH_LEVEL}
-    point = {k: crossing(vs, mean, lev, max_gap) for k, lev in levels.items()}
-
+    mean, point, _, intervals = _levels(vs, reps, n_boot, np.random.default_rng(seed), ci, method,
+                                        max_gap)
     crossings = {}
     for k, c in point.items():
         d = asdict(c)
         d["bracket"] = list(c.bracket) if c.bracket is not None else None
         crossings[k] = d
-    boot = None
-    if n_boot > 0 and max(r.size for r in reps) >= 2:
-        rng = np.random.default_rng(seed)
-        boot = _boot_means(reps, int(n_boot), rng, method)
-    intervals = {}
-    for k, lev in levels.items():
-        c = None if boot is None else _first_crossings(vs, boot, lev)[0]
-        intervals[k] = _interval(vs, reps, mean, point[k], c, lev, k, ci, method)
-
+    boot = n_boot > 0 and max(r.size for r in reps) >= 2
     return {
         "v_fu": point["v_fu"].value,
         "v_gr": point["v_gr"].value,
@@ -324,11 +333,75 @@ def critical_velocities(velocities, growth_ratios_per_replica=None, n_boot: int 
         "curve": {"velocity": vs.tolist(), "mean_growth_ratio": mean.tolist(),
                   "n_replicas": [int(r.size) for r in reps],
                   "sd_growth_ratio": [float(r.std(ddof=1)) if r.size > 1 else None for r in reps]},
-        "ci": {k: intervals[k]["ci"] for k in levels},
+        "ci": {k: iv["ci"] for k, iv in intervals.items()},
         "ci_level": ci,
         "method": method,
         "max_gap": max_gap,
-        "n_boot": 0 if boot is None else int(n_boot),
-        "n_boot_valid": {k: intervals[k]["n_crossed"] for k in levels},
+        "n_boot": int(n_boot) if boot else 0,
+        "n_boot_valid": {k: iv["n_crossed"] for k, iv in intervals.items()},
         "intervals": intervals,
     }
+
+
+def critical_ratio(variant, reference, n_boot: int = 1000, seed: int = 0, ci: float = 0.95,
+                   method: str = "t", max_gap: float = MAX_GAP) -> dict:
+    """v_fu and v_gr of one curve over another's (a geometry's or a model variant's over sph-sph's
+    or the default's), each with a bootstrap interval of the ratio.
+
+    Each input is what `critical_velocities` takes as `velocities` alone: a mapping v -> [n_gr, ...]
+    or rows (velocity, replica, n_gr). The two curves are resampled independently (two campaigns'
+    replicas), as in `critical_velocities`, and the ratio of each pair of resampled crossings is
+    taken; the interval is its equal-tailed quantiles. It is conservative: with 2 replicas per
+    velocity on both curves, simulated coverage of a nominal 95 % interval, where one is given, is
+    0.9986-1.000 (20 000 pairs of campaigns in each of three cases: the same curve twice, a
+    variant at 0.83x and one at 0.64x the reference; tests/test_critical.py::
+    test_ratio_coverage_by_simulation), because each curve's t resampling with one degree of
+    freedom is itself conservative. So a ratio whose interval excludes 1 is a shift at well
+    below the 5 % level, and a small shift goes undetected more often than at 5 %. Where a
+    crossing lies near the lowest sampled velocity the resamples escape below it and v_fu has no
+    interval in many campaigns (in 75 % at 0.83x).
+
+    A ratio has an interval only where both curves' own intervals exist (so every deciding
+    velocity has >= 2 replicas and the resamples cross within the sampled range often enough). A
+    resample pair whose variant escapes above the range or whose reference escapes below it counts
+    as a ratio beyond the upper tail, the opposite as beyond the lower tail, and a pair that escapes
+    both ways on both tails; the interval exists when neither quantile falls among them.
+    Returns {"v_fu": {"ratio", "ci", "note"}, "v_gr": {...}, "ci_level", "method", "n_boot"}.
+    """
+    _check(ci, method, max_gap)
+    rng = np.random.default_rng(seed)
+    sides = []
+    for curve in (variant, reference):  # one generator, drawn in turn: independent resamples
+        vs, reps = _replicas(curve, None)
+        sides.append(_levels(vs, reps, n_boot, rng, ci, method, max_gap)[1:])
+    (p_var, c_var, iv_var), (p_ref, c_ref, iv_ref) = sides
+    out = {"ci_level": ci, "method": method, "n_boot": int(n_boot)}
+    for k in ("v_fu", "v_gr"):
+        a, b = p_var[k].value, p_ref[k].value
+        if a is None or b is None:
+            which = " and ".join(w for w, x in (("the variant", a), ("the reference", b)) if x is None)
+            out[k] = {"ratio": None, "ci": None, "note": f"no ratio: {which} has no {k} crossing"}
+            continue
+        entry = {"ratio": a / b, "ci": None, "note": None}
+        lacking = [w for w, iv in (("the variant", iv_var[k]), ("the reference", iv_ref[k]))
+                   if iv["ci"] is None]
+        if lacking:
+            entry["note"] = f"no interval: {' and '.join(lacking)} has no {k} interval"
+        else:
+            ca, cb = c_var[k], c_ref[k]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r = ca / cb
+            high = (ca == np.inf) | (cb == -np.inf)
+            low = (ca == -np.inf) | (cb == np.inf)
+            # escapes beyond the tails; a pair escaping both ways counts against both ends
+            lo_vals = np.sort(np.where(low, -np.inf, np.where(high & ~low, np.inf, r)))
+            hi_vals = np.sort(np.where(high, np.inf, np.where(low & ~high, -np.inf, r)))
+            alpha = 1 - ci
+            lo, hi = _xquantile(lo_vals, alpha / 2), _xquantile(hi_vals, 1 - alpha / 2)
+            if math.isfinite(lo) and math.isfinite(hi):
+                entry["ci"] = [lo, hi]
+            else:
+                entry["note"] = (f"no interval: {int(np.sum(high | low))} of {r.size} resample pairs "
+                                 f"cross outside the sampled ranges")
+        out[k] = entry
+    return out

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from dustcollide.kernel.critical import MAX_GAP, crossing, critical_velocities
+from dustcollide.kernel.critical import MAX_GAP, critical_ratio, crossing, critical_velocities
 
 V = [2.5, 5.0, 7.5, 10.0]
 # the paper's velocity grid (docs/model.md T16)
@@ -323,3 +323,65 @@ def test_interpolation_bias_is_outside_the_interval_target():
         smooth = v0 + w * math.log(1.91 / (lev - 0.04) - 1)
         interp = crossing(V9, mu, lev).value
         assert interp - smooth == pytest.approx(bias, abs=0.001)
+
+
+# The ratio of two curves' critical velocities (a geometry's to sph-sph's, a variant's to the default's).
+
+def test_ratio_point_and_notes():
+    ref = campaign([1.85, 1.6, 1.3, 0.9, 0.5, 0.3, 0.2, 0.1, 0.05], 0.02, n=3, seed=1)
+    var = campaign([1.8, 1.3, 0.9, 0.7, 0.4, 0.3, 0.2, 0.1, 0.05], 0.02, n=3, seed=2)
+    r = critical_ratio(var, ref)
+    a, b = critical_velocities(var), critical_velocities(ref)
+    for k in ("v_fu", "v_gr"):
+        assert r[k]["ratio"] == pytest.approx(a[k] / b[k], rel=1e-12)
+        lo, hi = r[k]["ci"]
+        assert lo < r[k]["ratio"] < hi and r[k]["note"] is None
+    assert r == critical_ratio(var, ref)  # deterministic for a seed
+    # the variant is clearly below the reference at v_fu (about 3.3 against 4.4 m/s)
+    assert r["v_fu"]["ci"][1] < 1 and 0.65 < r["v_fu"]["ratio"] < 0.85
+    # one replica at a velocity that decides the reference's crossings: a ratio, no interval
+    ref1 = {**ref, 5.0: ref[5.0][:1]}
+    r1 = critical_ratio(var, ref1)
+    assert r1["v_fu"]["ci"] is None and r1["v_fu"]["ratio"] is not None
+    assert r1["v_fu"]["note"] == "no interval: the reference has no v_fu interval"
+    # no fusion at all in the variant: no ratio
+    never = {v: [1.7, 1.75] for v in V9}
+    r2 = critical_ratio(never, ref)
+    assert r2["v_fu"] == {"ratio": None, "ci": None, "note": "no ratio: the variant has no v_fu crossing"}
+
+
+# (variant, reference, sd): the null (the same curve twice, where a clear shift is a false alarm)
+# and a geometry-like pair (variant 0.83x the reference), 2 replicas per velocity as in the study.
+RATIO_CASES = [((5.5, 1.2), (5.5, 1.2), 0.1), ((4.6, 1.0), (5.5, 1.2), 0.1)]
+
+
+def _ratio_coverage(var, ref, sd, n_replicas=2):
+    mu_v, mu_r = _true_curve(V9, *var), _true_curve(V9, *ref)
+    grid = np.array(V9)[::-1]
+    target = {k: float(np.interp(lev, mu_v[::-1], grid) / np.interp(lev, mu_r[::-1], grid))
+              for k, lev in (("v_fu", 1.5), ("v_gr", 1.0))}
+    rng = np.random.default_rng(2025)
+    covered = {k: 0 for k in target}
+    given = {k: 0 for k in target}
+    for m in range(M_CAMPAIGNS):
+        xv = mu_v[:, None] + sd * rng.standard_normal((len(V9), n_replicas))
+        xr = mu_r[:, None] + sd * rng.standard_normal((len(V9), n_replicas))
+        r = critical_ratio(dict(zip(V9, xv.tolist())), dict(zip(V9, xr.tolist())), seed=m)
+        for k, t in target.items():
+            if r[k]["ci"] is not None:
+                given[k] += 1
+                covered[k] += r[k]["ci"][0] <= t <= r[k]["ci"][1]
+    return {k: covered[k] / max(given[k], 1) for k in target}, {k: given[k] / M_CAMPAIGNS for k in target}
+
+
+@pytest.mark.parametrize("var,ref,sd", RATIO_CASES)
+def test_ratio_coverage_by_simulation(var, ref, sd):
+    """Where an interval is given it covers the true ratio at >= 95 % (measured with 20 000 pairs
+    of campaigns each: see critical_ratio's docstring); at the null, the same curve twice, that is
+    a false-alarm rate of a clear shift below 5 %."""
+    cov, given = _ratio_coverage(var, ref, sd)
+    print(f"{var} over {ref}, sd {sd}: coverage {cov}, share with an interval {given}")
+    for k in cov:
+        n = given[k] * M_CAMPAIGNS
+        assert n >= 100  # enough intervals to measure coverage on
+        assert cov[k] >= 0.95 - 3 * math.sqrt(0.95 * 0.05 / n)

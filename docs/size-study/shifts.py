@@ -8,36 +8,55 @@ shift from the reference and its ratio to it, from the JSON of `dustcollide repo
 
 The reference is the first file's sph-sph curve at N grains (--n, default 1000); the variants are
 every curve of the other files at that N, whatever its geometry (the model's choices are sph-sph
-curves; geometry-3000's are the ellipsoid geometries). A shift is called clear when the two 95 % intervals are disjoint: a
-conservative test (two independent estimates whose 95 % intervals do not overlap differ at well
-below the 5 % level; the variants share the default's seeds, but the relaxation variants show
-that one collision's outcome changes with its initial state down to round-off, so that gives
-little correlation and the test is about as conservative as for independent estimates), chosen
-because no interval of the difference itself has had its coverage tested. The t intervals over 2 replicas cover 0.98-0.997 (tests/test_critical.py)."""
+curves; geometry-3000's are the ellipsoid geometries). Each ratio's 95 % interval is
+`kernel.critical.critical_ratio`'s: the two curves' replicas resampled independently, the ratio
+of each pair of resampled crossings, from 10 000 resamples (conservative: coverage 0.9986-1.000
+with 2 replicas per velocity, tests/test_critical.py). A shift is called clear when that interval
+excludes 1 by more than EDGE, and at the edge when an end lies within EDGE of 1: the ends move
+by about 0.0025 (one standard deviation) with the bootstrap's seed at 10 000 resamples. The variants
+share the default's seeds, but the relaxation variants show that one collision's outcome changes
+with its initial state down to round-off, so their outcomes are nearly independent of the
+default's; were they positively correlated, the independent resampling would make the interval
+wider than it need be, not narrower."""
 import json
 import sys
 
+from dustcollide.kernel.critical import critical_ratio
+
+EDGE = 0.01
+N_BOOT = 10_000
+
 
 def curves(path):
+    """(campaign, group, N, {velocity: [n_gr of each finished replica]}) per curve of a report."""
     rep = json.load(open(path))
     for g in rep["groups"]:
-        n = {r["n_grains"][0] for r in rep["runs"] if r["geometry"] == g["geometry"] and r["sweep"] == g["sweep"]}
-        yield rep["campaign"], g, n.pop() if len(n) == 1 else None
+        runs = [r for r in rep["runs"] if r["geometry"] == g["geometry"] and r["sweep"] == g["sweep"]]
+        n = {r["n_grains"][0] for r in runs}
+        curve = {}
+        for r in runs:
+            if r["status"] == "done":
+                curve.setdefault(r["velocity"], []).append(r["growth_ratio"])
+        yield rep["campaign"], g, n.pop() if len(n) == 1 else None, curve
 
 
-def cell(g, k, ref):
-    """(value with interval, shift from ref, ratio to ref) as table text."""
+def cell(g, k, ref, ratio):
+    """(value with interval, shift from ref, ratio to ref with its interval) as table text."""
     v, ci = g[k], g[f"{k}_ci"]
     if v is None:
         return f"{g[f'{k}_bound'] or '-'}", "-", "-"
     text = f"{v:.2f}" + (" [{:.2f}, {:.2f}]".format(*ci) if ci else " (no interval)")
     if ref[k] is None:
         return text, "-", "-"
-    ratio = f"{v / ref[k]:.2f}"
-    if not ci or not ref[f"{k}_ci"]:
-        return text, f"{v - ref[k]:+.2f} (no interval)", ratio
-    clear = ci[1] < ref[f"{k}_ci"][0] or ci[0] > ref[f"{k}_ci"][1]
-    return text, f"{v - ref[k]:+.2f}" + (" (clear)" if clear else ""), ratio
+    r = ratio[k]
+    assert abs(r["ratio"] - v / ref[k]) < 1e-9, "the report and the runs give different crossings"
+    if r["ci"] is None:
+        return text, f"{v - ref[k]:+.2f}", f"{r['ratio']:.2f} (no interval)"
+    lo, hi = r["ci"]
+    clear = lo > 1 + EDGE or hi < 1 - EDGE
+    edge = not clear and (abs(lo - 1) <= EDGE or abs(hi - 1) <= EDGE)
+    return (text, f"{v - ref[k]:+.2f}" + (" (clear)" if clear else " (at the edge)" if edge else ""),
+            "{:.2f} [{:.2f}, {:.2f}]".format(r["ratio"], *r["ci"]))
 
 
 def plot(rows, path):
@@ -80,13 +99,16 @@ def main(args):
     out, args = option(args, "--plot", None)
     n_grains, paths = option(args, "--n", "1000")
     n_grains = int(n_grains)
-    default = [g for c, g, n in curves(paths[0]) if g["geometry"] == "sph-sph" and n == n_grains][0]
-    print("| variant | replicas | v_fu [m/s], 95 % interval | shift | ratio | v_gr [m/s], 95 % interval | shift | ratio |")
+    default, ref_curve = [(g, cv) for c, g, n, cv in curves(paths[0])
+                          if g["geometry"] == "sph-sph" and n == n_grains][0]
+    print("| variant | replicas | v_fu [m/s], 95 % interval | shift | ratio, 95 % interval | "
+          "v_gr [m/s], 95 % interval | shift | ratio, 95 % interval |")
     print("|---|---|---|---|---|---|---|---|")
-    rows = [(paths[0], default, "default")] + [
-        (p, g, label(c, g)) for p in paths[1:] for c, g, n in curves(p) if n == n_grains]
-    for _, g, name in rows:
-        cells = [*cell(g, "v_fu", default), *cell(g, "v_gr", default)]
+    rows = [(ref_curve, default, "default")] + [
+        (cv, g, label(c, g)) for p in paths[1:] for c, g, n, cv in curves(p) if n == n_grains]
+    for cv, g, name in rows:
+        ratio = critical_ratio(cv, ref_curve, n_boot=N_BOOT)
+        cells = [*cell(g, "v_fu", default, ratio), *cell(g, "v_gr", default, ratio)]
         if name == "default":
             cells = [cells[0], "", "", cells[3], "", ""]
         counts = sorted(set(g["replicas"].values())) or [0]
