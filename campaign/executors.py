@@ -97,12 +97,20 @@ class _BatchHandle:
         outcome = Path(self.workdir) / "outcome.json"
         if outcome.exists():  # finished, whatever became of the batch after it
             return str(outcome)
-        got = self.batch.result().get(self.workdir)  # raises what the batch raised
-        if got is None:
+        entries = self.batch.result()  # raises what the batch raised
+        why = batch_failure(entries, self.workdir)
+        if why is not None:
+            raise FailedInBatch(why)
+        if not entries.get(self.workdir):
             raise RunFailed("the batch ended without this run")
-        if not got.endswith("outcome.json"):
-            raise FailedInBatch(got)
-        return got
+        return entries[self.workdir]
+
+
+def batch_failure(entries: dict, workdir) -> str | None:
+    """Why a run failed inside its GPU batch, from the batch's result (worker.run_batch's
+    {workdir: outcome.json's path or the reason}); None where it finished or has no entry."""
+    got = entries.get(str(Path(workdir)))
+    return got if got and not got.endswith("outcome.json") else None
 
 
 class _JobOnce:
@@ -480,9 +488,8 @@ def slurm_job_error(workdir, job_id) -> str | None:
             if outcome == "error":
                 lines = [ln for ln in str(value).splitlines() if ln.strip()]
                 return lines[-1].strip() if lines else "error"
-            if isinstance(value, dict):  # a GPU batch: this run's entry, a path or why it failed
-                got = value.get(str(Path(workdir)))
-                return got if got and not got.endswith("outcome.json") else None
+            if isinstance(value, dict):  # a GPU batch
+                return batch_failure(value, workdir)
             return None
     return None
 

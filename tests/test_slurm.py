@@ -304,3 +304,37 @@ def test_slurm_gpu_batch_killed_then_resumed(tmp_path, monkeypatch):
     con = sqlite3.connect(slurm)
     assert [b for (b,) in con.execute("SELECT json_extract(provenance, '$.batch') FROM runs")] == [2, 2]
     con.close()
+
+
+def test_slurm_gpu_batch_failure_seen_by_status(tmp_path, monkeypatch):
+    """`run --no-wait`: nobody waits on the batch job, so a run that failed inside it is found by
+    `status` from the job's result file once the job is over (stored failed, with its reason),
+    and its batch partner's outcome is ingested as the CPU's."""
+    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
+    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
+    path = gpu_spec(tmp_path / "gpu.yaml")
+    spec = yaml.safe_load(path.read_text())
+    spec["velocities"] = [5.0, 2000.0]
+    path.write_text(yaml.safe_dump(spec))
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    assert cli("run", path, "--retry-limit", "1", db=local, check=False).returncode == 1
+    copy_cache(local, slurm)
+    out = json.loads(cli("run", path, "--executor", "slurm", "--device", "cuda", "--batch", "2",
+                         "--gpus-per-job", "0", "--no-wait", "--json", db=slurm).stdout)
+    assert out["ran"]["submitted"] == 2 and out["ran"]["waiting"] == 2
+    con = sqlite3.connect(slurm)
+    (owner,) = {o for (o,) in con.execute("SELECT lease_owner FROM runs")}
+    con.close()
+    job = owner.removeprefix("slurm:")
+    _wait(lambda: _state(job) not in ("RUNNING", "COMPLETING", "PENDING", "CONFIGURING"), 180, "the batch job")
+    counts = json.loads(cli("status", "--json", db=slurm).stdout)["campaigns"]["slurm-gpu"]
+    assert counts["done"] == 1 and counts["failed"] == 1
+    con = sqlite3.connect(slurm)
+    rows = con.execute("SELECT velocity, status, error FROM runs ORDER BY velocity").fetchall()
+    con.close()
+    assert rows[0][:2] == (5.0, "done") and rows[0][2] is None
+    assert rows[1][:2] == (2000.0, "failed")
+    assert rows[1][2].startswith(f"slurm job {job}: ") and "exceeds the safe bound" in rows[1][2]
+    assert outcomes(slurm) == outcomes(local)

@@ -18,6 +18,7 @@ share the default's seeds, but the relaxation variants show that one collision's
 with its initial state down to round-off, so their outcomes are nearly independent of the
 default's; were they positively correlated, the independent resampling would make the interval
 wider than it need be, not narrower."""
+import argparse
 import json
 import sys
 
@@ -82,13 +83,6 @@ def plot(rows, path):
     fig.savefig(path, dpi=120)
 
 
-def option(args, name, default):
-    if name not in args:
-        return default, args
-    i = args.index(name)
-    return args[i + 1], args[:i] + args[i + 2:]
-
-
 def label(campaign, g):
     parts = [] if g["geometry"] == "sph-sph" else [g["geometry"]]
     parts += [f"{k.split('.')[-1]} = {v}" for k, v in (g["sweep"] or {}).items()]
@@ -96,9 +90,13 @@ def label(campaign, g):
 
 
 def main(args):
-    out, args = option(args, "--plot", None)
-    n_grains, paths = option(args, "--n", "1000")
-    n_grains = int(n_grains)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("reference", help="report JSON whose sph-sph curve at N is the reference")
+    parser.add_argument("variants", nargs="+", help="report JSON files with the variants' curves")
+    parser.add_argument("--n", type=int, default=1000, help="grains per aggregate (default 1000)")
+    parser.add_argument("--plot", help="draw the values and intervals to this image file")
+    opts = parser.parse_args(args)
+    out, n_grains, paths = opts.plot, opts.n, [opts.reference, *opts.variants]
     default, ref_curve = [(g, cv) for c, g, n, cv in curves(paths[0])
                           if g["geometry"] == "sph-sph" and n == n_grains][0]
     print("| variant | replicas | v_fu [m/s], 95 % interval | shift | ratio, 95 % interval | "
