@@ -355,8 +355,9 @@ def critical_ratio(variant, reference, n_boot: int = 1000, seed: int = 0, ci: fl
     velocity on both curves, simulated coverage of a nominal 95 % interval, where one is given, is
     0.9986-1.000 (20 000 pairs of campaigns in each of three cases: the same curve twice, a
     variant at 0.83x and one at 0.64x the reference; tests/test_critical.py::
-    test_ratio_coverage_by_simulation), because each curve's t resampling with one degree of
-    freedom is itself conservative. So a ratio whose interval excludes 1 is a shift at well
+    test_ratio_coverage_by_simulation); with 2 against 3 replicas 0.998-1.000, with 3 and 3
+    0.994-0.999 (20 000 pairs each, the same curve twice and 0.83x), because each curve's t
+    resampling with few degrees of freedom is itself conservative. So a ratio whose interval excludes 1 is a shift at well
     below the 5 % level, and a small shift goes undetected more often than at 5 %. Where a
     crossing lies near the lowest sampled velocity the resamples escape below it and v_fu has no
     interval in many campaigns (in 75 % at 0.83x).

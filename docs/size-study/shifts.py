@@ -10,8 +10,8 @@ The reference is the first file's sph-sph curve at N grains (--n, default 1000);
 every curve of the other files at that N, whatever its geometry (the model's choices are sph-sph
 curves; geometry-3000's are the ellipsoid geometries). Each ratio's 95 % interval is
 `kernel.critical.critical_ratio`'s: the two curves' replicas resampled independently, the ratio
-of each pair of resampled crossings, from 10 000 resamples (conservative: coverage 0.9986-1.000
-with 2 replicas per velocity, tests/test_critical.py). A shift is called clear when that interval
+of each pair of resampled crossings, from 10 000 resamples (conservative: coverage 0.994-1.000
+with 2-3 replicas per velocity, tests/test_critical.py). A shift is called clear when that interval
 excludes 1 by more than EDGE, and at the edge when an end lies within EDGE of 1: the ends move
 by about 0.0025 (one standard deviation) with the bootstrap's seed at 10 000 resamples. The variants
 share the default's seeds, but the relaxation variants show that one collision's outcome changes
