@@ -5,6 +5,7 @@ shift from the reference and its ratio to it, from the JSON of `dustcollide repo
     dustcollide report --campaign choices-damping --json > damping.json   # and so on
     python docs/size-study/shifts.py default.json damping.json ... [--plot choices.png]
     python docs/size-study/shifts.py --n 3000 size-3000.json geometry-3000.json   # the geometries
+    python docs/size-study/shifts.py --n 300 docs/validation/results.csv docs/validation/results.csv
 
 The reference is the first file's sph-sph curve at N grains (--n, default 1000); the variants are
 every curve of the other files at that N, whatever its geometry (the model's choices are sph-sph
@@ -19,17 +20,22 @@ with its initial state down to round-off, so their outcomes are nearly independe
 default's; were they positively correlated, the independent resampling would make the interval
 wider than it need be, not narrower."""
 import argparse
+import csv
 import json
 import sys
 
-from dustcollide.kernel.critical import critical_ratio
+from dustcollide.kernel.critical import critical_ratio, critical_velocities
 
 EDGE = 0.01
 N_BOOT = 10_000
 
 
 def curves(path):
-    """(campaign, group, N, {velocity: [n_gr of each finished replica]}) per curve of a report."""
+    """(campaign, group, N, {velocity: [n_gr of each finished replica]}) per curve of a report,
+    or of a results.csv (its rows per campaign, geometry and sweep, analysed as the report does)."""
+    if path.endswith(".csv"):
+        yield from csv_curves(path)
+        return
     rep = json.load(open(path))
     for g in rep["groups"]:
         runs = [r for r in rep["runs"] if r["geometry"] == g["geometry"] and r["sweep"] == g["sweep"]]
@@ -39,6 +45,21 @@ def curves(path):
             if r["status"] == "done":
                 curve.setdefault(r["velocity"], []).append(r["growth_ratio"])
         yield rep["campaign"], g, n.pop() if len(n) == 1 else None, curve
+
+
+def csv_curves(path):
+    groups = {}
+    for r in csv.DictReader(open(path)):
+        if r["status"] == "done":
+            key = (r["campaign"], r["geometry"], r["sweep"], int(r["n_grains_1"]))
+            groups.setdefault(key, {}).setdefault(float(r["velocity"]), []).append(float(r["growth_ratio"]))
+    for (campaign, geometry, sweep, n), curve in groups.items():
+        cv = critical_velocities(curve)
+        g = {"geometry": geometry, "sweep": json.loads(sweep) or None,
+             "replicas": {f"{v:g}": len(x) for v, x in curve.items()}}
+        for k in ("v_fu", "v_gr"):
+            g.update({k: cv[k], f"{k}_ci": cv["ci"][k], f"{k}_bound": cv["bounds"][k]})
+        yield campaign, g, n, curve
 
 
 def cell(g, k, ref, ratio):
@@ -91,8 +112,9 @@ def label(campaign, g):
 
 def main(args):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("reference", help="report JSON whose sph-sph curve at N is the reference")
-    parser.add_argument("variants", nargs="+", help="report JSON files with the variants' curves")
+    parser.add_argument("reference", help="report JSON (or results.csv) whose first sph-sph curve at N "
+                                          "is the reference")
+    parser.add_argument("variants", nargs="+", help="report JSON files (or results.csv) with the variants' curves")
     parser.add_argument("--n", type=int, default=1000, help="grains per aggregate (default 1000)")
     parser.add_argument("--plot", help="draw the values and intervals to this image file")
     opts = parser.parse_args(args)
