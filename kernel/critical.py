@@ -353,56 +353,67 @@ def critical_ratio(variant, reference, n_boot: int = 1000, seed: int = 0, ci: fl
     replicas), as in `critical_velocities`, and the ratio of each pair of resampled crossings is
     taken; the interval is its equal-tailed quantiles. It is conservative: with 2 replicas per
     velocity on both curves, simulated coverage of a nominal 95 % interval, where one is given, is
-    0.9986-1.000 (20 000 pairs of campaigns in each of three cases: the same curve twice, a
-    variant at 0.83x and one at 0.64x the reference; tests/test_critical.py::
-    test_ratio_coverage_by_simulation); with 2 against 3 replicas 0.998-1.000, with 3 and 3
-    0.994-0.999 (20 000 pairs each, the same curve twice and 0.83x), because each curve's t
-    resampling with few degrees of freedom is itself conservative. So a ratio whose interval excludes 1 is a shift at well
-    below the 5 % level, and a small shift goes undetected more often than at 5 %. Where a
-    crossing lies near the lowest sampled velocity the resamples escape below it and v_fu has no
-    interval in many campaigns (in 75 % at 0.83x).
+    0.9986-1.000; with 2 against 3 replicas 0.998-1.000, with 3 and 3 0.994-0.999 (measured with
+    20 000 pairs of campaigns per case on the 9 velocities of tests/test_critical.py: the same
+    curve twice, a variant at 0.83x and, for 2 replicas, one at 0.64x the reference; the test
+    repeats the first two with 1000 pairs). Each curve's t resampling with few degrees of freedom
+    is itself conservative, and the ratio combines two. So a ratio whose interval excludes 1 is a
+    shift at well below the 5 % level, and a small shift goes undetected more often than at 5 %.
+    Where a crossing lies near the lowest sampled velocity the resamples escape below it and v_fu
+    has no interval in many campaigns (in 75 % at 0.83x with 2 replicas).
 
-    A ratio has an interval only where both curves' own intervals exist (so every deciding
-    velocity has >= 2 replicas and the resamples cross within the sampled range often enough). A
-    resample pair whose variant escapes above the range or whose reference escapes below it counts
-    as a ratio beyond the upper tail, the opposite as beyond the lower tail, and a pair that escapes
-    both ways on both tails; the interval exists when neither quantile falls among them.
+    A ratio has an interval only where every sampled velocity of both curves has >= 2 replicas
+    (the ratio's tails draw on each curve's tails beyond its own interval, so no velocity may be
+    held fixed) and both curves' own intervals exist. A resample pair whose variant escapes above
+    its range or whose reference escapes below counts as a ratio beyond the upper tail, the
+    opposite as beyond the lower tail, and a pair that escapes both ways on both tails; the
+    interval exists when neither quantile falls among them. Each entry's note carries the
+    curves' own notes (non-monotone curves, gap flags, their intervals' notes) after its own.
     Returns {"v_fu": {"ratio", "ci", "note"}, "v_gr": {...}, "ci_level", "method", "n_boot"}.
     """
     _check(ci, method, max_gap)
     rng = np.random.default_rng(seed)
-    sides = []
-    for curve in (variant, reference):  # one generator, drawn in turn: independent resamples
-        vs, reps = _replicas(curve, None)
-        sides.append(_levels(vs, reps, n_boot, rng, ci, method, max_gap)[1:])
-    (p_var, c_var, iv_var), (p_ref, c_ref, iv_ref) = sides
+    sides = {}
+    for name, curve in (("variant", variant), ("reference", reference)):
+        vs, reps = _replicas(curve, None)  # one generator, drawn in turn: independent resamples
+        single = [float(v) for v, r in zip(vs, reps) if r.size < 2]
+        sides[name] = (single, *_levels(vs, reps, n_boot, rng, ci, method, max_gap)[1:])
     out = {"ci_level": ci, "method": method, "n_boot": int(n_boot)}
     for k in ("v_fu", "v_gr"):
-        a, b = p_var[k].value, p_ref[k].value
-        if a is None or b is None:
-            which = " and ".join(w for w, x in (("the variant", a), ("the reference", b)) if x is None)
-            out[k] = {"ratio": None, "ci": None, "note": f"no ratio: {which} has no {k} crossing"}
-            continue
-        entry = {"ratio": a / b, "ci": None, "note": None}
-        lacking = [w for w, iv in (("the variant", iv_var[k]), ("the reference", iv_ref[k]))
-                   if iv["ci"] is None]
-        if lacking:
-            entry["note"] = f"no interval: {' and '.join(lacking)} has no {k} interval"
+        notes, own = [], []
+        for name, (_, point, _, iv) in sides.items():
+            own += [f"{name}: {t}" for t in (point[k].note, point[k].gap_flag, iv[k]["note"]) if t]
+        values = {name: side[1][k].value for name, side in sides.items()}
+        entry = {"ratio": None, "ci": None}
+        if None in values.values():
+            which = [f"the {name}" for name, v in values.items() if v is None]
+            notes.append(f"no ratio: {' and '.join(which)} {'has' if len(which) == 1 else 'have'} "
+                         f"no {k} crossing")
         else:
-            ca, cb = c_var[k], c_ref[k]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r = ca / cb
-            high = (ca == np.inf) | (cb == -np.inf)
-            low = (ca == -np.inf) | (cb == np.inf)
-            # escapes beyond the tails; a pair escaping both ways counts against both ends
-            lo_vals = np.sort(np.where(low, -np.inf, np.where(high & ~low, np.inf, r)))
-            hi_vals = np.sort(np.where(high, np.inf, np.where(low & ~high, -np.inf, r)))
-            alpha = 1 - ci
-            lo, hi = _xquantile(lo_vals, alpha / 2), _xquantile(hi_vals, 1 - alpha / 2)
-            if math.isfinite(lo) and math.isfinite(hi):
-                entry["ci"] = [lo, hi]
+            entry["ratio"] = values["variant"] / values["reference"]
+            single = [f"the {name} at {_fmt_v(side[0])} m/s" for name, side in sides.items() if side[0]]
+            lacking = [f"the {name}" for name, side in sides.items() if side[3][k]["ci"] is None]
+            if single:
+                notes.append(f"no interval: one replica at a sampled velocity of {' and '.join(single)}")
+            elif lacking:
+                notes.append(f"no interval: {' and '.join(lacking)} "
+                             f"{'has' if len(lacking) == 1 else 'have'} no {k} interval")
             else:
-                entry["note"] = (f"no interval: {int(np.sum(high | low))} of {r.size} resample pairs "
+                ca, cb = sides["variant"][2][k], sides["reference"][2][k]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    r = ca / cb
+                high = (ca == np.inf) | (cb == -np.inf)
+                low = (ca == -np.inf) | (cb == np.inf)
+                # escapes beyond the tails; a pair escaping both ways counts against both ends
+                lo_vals = np.sort(np.where(low, -np.inf, np.where(high, np.inf, r)))
+                hi_vals = np.sort(np.where(high, np.inf, np.where(low, -np.inf, r)))
+                alpha = 1 - ci
+                lo, hi = _xquantile(lo_vals, alpha / 2), _xquantile(hi_vals, 1 - alpha / 2)
+                if math.isfinite(lo) and math.isfinite(hi):
+                    entry["ci"] = [lo, hi]
+                else:
+                    notes.append(f"no interval: {int(np.sum(high | low))} of {r.size} resample pairs "
                                  f"cross outside the sampled ranges")
+        entry["note"] = "; ".join(notes + own) or None
         out[k] = entry
     return out

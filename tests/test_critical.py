@@ -339,15 +339,28 @@ def test_ratio_point_and_notes():
     assert r == critical_ratio(var, ref)  # deterministic for a seed
     # the variant is clearly below the reference at v_fu (about 3.3 against 4.4 m/s)
     assert r["v_fu"]["ci"][1] < 1 and 0.65 < r["v_fu"]["ratio"] < 0.85
-    # one replica at a velocity that decides the reference's crossings: a ratio, no interval
-    ref1 = {**ref, 5.0: ref[5.0][:1]}
+    # the same curve twice: ratio 1 inside an interval of its resamples' spread; were the two
+    # curves resampled with the same random numbers, the interval would collapse to [1, 1]
+    same = critical_ratio(ref, ref)
+    for k in ("v_fu", "v_gr"):
+        assert same[k]["ratio"] == 1.0 and same[k]["ci"][0] < 0.995 and same[k]["ci"][1] > 1.005
+    # one replica at any sampled velocity of the reference (here 15 m/s, above both crossings):
+    # a ratio, no interval, since the ratio's tails reach beyond each curve's own interval
+    ref1 = {**ref, 15.0: ref[15.0][:1]}
+    assert critical_velocities(ref1)["ci"]["v_fu"] is not None  # the reference's own interval stays
     r1 = critical_ratio(var, ref1)
-    assert r1["v_fu"]["ci"] is None and r1["v_fu"]["ratio"] is not None
-    assert r1["v_fu"]["note"] == "no interval: the reference has no v_fu interval"
-    # no fusion at all in the variant: no ratio
+    assert r1["v_fu"]["ci"] is None and r1["v_fu"]["ratio"] == r["v_fu"]["ratio"]
+    assert r1["v_fu"]["note"] == "no interval: one replica at a sampled velocity of the reference at 15 m/s"
+    # one at 5 m/s, which decides the reference's own v_fu: its note follows the ratio's
+    r1 = critical_ratio(var, {**ref, 5.0: ref[5.0][:1]})
+    assert r1["v_fu"]["note"].startswith("no interval: one replica at a sampled velocity of the "
+                                         "reference at 5 m/s; reference: no interval: v_fu depends on")
+    # no fusion at all in the variant: no ratio, and the variant's own note says why
     never = {v: [1.7, 1.75] for v in V9}
     r2 = critical_ratio(never, ref)
-    assert r2["v_fu"] == {"ratio": None, "ci": None, "note": "no ratio: the variant has no v_fu crossing"}
+    assert r2["v_fu"]["ratio"] is None and r2["v_fu"]["ci"] is None
+    assert r2["v_fu"]["note"].startswith("no ratio: the variant has no v_fu crossing; "
+                                         "variant: n_gr >= 1.5 at all sampled velocities; variant: ")
 
 
 # (variant, reference, sd): the null (the same curve twice, where a clear shift is a false alarm)
@@ -376,12 +389,12 @@ def _ratio_coverage(var, ref, sd, n_replicas=2):
 
 @pytest.mark.parametrize("var,ref,sd", RATIO_CASES)
 def test_ratio_coverage_by_simulation(var, ref, sd):
-    """Where an interval is given it covers the true ratio at >= 95 % (measured with 20 000 pairs
-    of campaigns each: see critical_ratio's docstring); at the null, the same curve twice, that is
-    a false-alarm rate of a clear shift below 5 %."""
+    """Where an interval is given it covers the true ratio at >= 95 %; at the null, the same curve
+    twice, that is a false-alarm rate of a clear shift below 5 %. Measured with 20 000 pairs of
+    campaigns each, the coverage is 0.9986-1.000 (critical_ratio's docstring), so the test holds
+    it to 0.985: resampling both curves with the same random numbers gives 0.92-0.98 here."""
     cov, given = _ratio_coverage(var, ref, sd)
     print(f"{var} over {ref}, sd {sd}: coverage {cov}, share with an interval {given}")
     for k in cov:
-        n = given[k] * M_CAMPAIGNS
-        assert n >= 100  # enough intervals to measure coverage on
-        assert cov[k] >= 0.95 - 3 * math.sqrt(0.95 * 0.05 / n)
+        assert given[k] * M_CAMPAIGNS >= 200  # enough intervals to measure coverage on
+        assert cov[k] >= 0.985

@@ -7,14 +7,16 @@ shift from the reference and its ratio to it, from the JSON of `dustcollide repo
     python docs/size-study/shifts.py --n 3000 size-3000.json geometry-3000.json   # the geometries
     python docs/size-study/shifts.py --n 300 docs/validation/results.csv docs/validation/results.csv
 
-The reference is the first file's sph-sph curve at N grains (--n, default 1000); the variants are
-every curve of the other files at that N, whatever its geometry (the model's choices are sph-sph
-curves; geometry-3000's are the ellipsoid geometries). Each ratio's 95 % interval is
-`kernel.critical.critical_ratio`'s: the two curves' replicas resampled independently, the ratio
-of each pair of resampled crossings, from 10 000 resamples (conservative: coverage 0.994-1.000
-with 2-3 replicas per velocity, tests/test_critical.py). A shift is called clear when that interval
-excludes 1 by more than EDGE, and at the edge when an end lies within EDGE of 1: the ends move
-by about 0.0025 (one standard deviation) with the bootstrap's seed at 10 000 resamples. The variants
+The reference is the first sph-sph curve at N grains (--n, default 1000) in the first file; the
+variants are every other curve at that N of the other files, whatever its geometry (the model's
+choices are sph-sph curves; geometry-3000's are the ellipsoid geometries). Each ratio's 95 %
+interval is `kernel.critical.critical_ratio`'s: the two curves' replicas resampled
+independently, the ratio of each pair of resampled crossings, from 100 000 resamples
+(conservative: coverage 0.994-1.000 with 2-3 replicas per velocity, tests/test_critical.py). A
+shift is called clear when that interval excludes 1 by more than EDGE, and at the edge when an
+end lies within EDGE of 1: with t resampling at 1-2 degrees of freedom the tails are heavy, and
+at 100 000 resamples the ends move with the bootstrap's seed by a standard deviation of 0.0015
+(median over the study's ratios) to 0.006 (largest), so EDGE is over 3 of the largest. The variants
 share the default's seeds, but the relaxation variants show that one collision's outcome changes
 with its initial state down to round-off, so their outcomes are nearly independent of the
 default's; were they positively correlated, the independent resampling would make the interval
@@ -26,8 +28,8 @@ import sys
 
 from dustcollide.kernel.critical import critical_ratio, critical_velocities
 
-EDGE = 0.01
-N_BOOT = 10_000
+EDGE = 0.02
+N_BOOT = 100_000
 
 
 def curves(path):
@@ -119,13 +121,14 @@ def main(args):
     parser.add_argument("--plot", help="draw the values and intervals to this image file")
     opts = parser.parse_args(args)
     out, n_grains, paths = opts.plot, opts.n, [opts.reference, *opts.variants]
-    default, ref_curve = [(g, cv) for c, g, n, cv in curves(paths[0])
-                          if g["geometry"] == "sph-sph" and n == n_grains][0]
+    ref_campaign, default, ref_curve = [(c, g, cv) for c, g, n, cv in curves(paths[0])
+                                        if g["geometry"] == "sph-sph" and n == n_grains][0]
     print("| variant | replicas | v_fu [m/s], 95 % interval | shift | ratio, 95 % interval | "
           "v_gr [m/s], 95 % interval | shift | ratio, 95 % interval |")
     print("|---|---|---|---|---|---|---|---|")
     rows = [(ref_curve, default, "default")] + [
-        (cv, g, label(c, g)) for p in paths[1:] for c, g, n, cv in curves(p) if n == n_grains]
+        (cv, g, label(c, g)) for p in paths[1:] for c, g, n, cv in curves(p)
+        if n == n_grains and (c, g["geometry"], g["sweep"]) != (ref_campaign, "sph-sph", default["sweep"])]
     for cv, g, name in rows:
         ratio = critical_ratio(cv, ref_curve, n_boot=N_BOOT)
         cells = [*cell(g, "v_fu", default, ratio), *cell(g, "v_gr", default, ratio)]
