@@ -338,3 +338,82 @@ def test_slurm_gpu_batch_failure_seen_by_status(tmp_path, monkeypatch):
     assert rows[1][:2] == (2000.0, "failed")
     assert rows[1][2].startswith(f"slurm job {job}: ") and "exceeds the safe bound" in rows[1][2]
     assert outcomes(slurm) == outcomes(local)
+
+
+def _preempt(job, workdirs):
+    """SIGUSR2 to the job's steps, as Slurm sends it; returns once every run has started again.
+    Slurm holds a requeued job for about two minutes before it is eligible, so that the node is
+    clean; here it is released as soon as the first start's processes are gone (released while
+    they linger, the second start fails at once)."""
+    subprocess.run(["scancel", "--signal=USR2", job], check=True)
+    steps = f"slurmstepd: \\[{job.split('_')[0]}\\."
+
+    def released():
+        gone = subprocess.run(["pgrep", "-f", steps], capture_output=True).returncode == 1
+        return _state(job) == "PENDING" and gone
+    _wait(released, 60, "the requeue")
+    subprocess.run(["scontrol", "update", f"JobId={job}", "StartTime=now"], check=True)
+    _wait(lambda: all(len((w / "slurm" / "attempts.jsonl").read_text().splitlines()) == 2 for w in workdirs),
+          120, "the requeued job's start")
+
+
+def test_slurm_preempted_job_is_requeued_and_resumes(tmp_path):
+    """SIGUSR2 to a running job (what Slurm sends before a time limit or a preemption): submitit
+    checkpoints and requeues it, and the requeued job resumes the run from its checkpoint.npz,
+    with the local run's outcome; the waiting driver was not there, `status` ingests it."""
+    kw = dict(duration=100.0e-6, checkpoint_interval=5.0e-6, output_interval=1.0e-6)
+    spec = tiny_spec(tmp_path / "long.yaml", "slurm-long", [10.0], **kw)
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    cli("run", spec, "--workers", "2", db=local)
+    copy_cache(local, slurm)
+    out = json.loads(cli("run", spec, "--executor", "slurm", "--no-wait", "--json", db=slurm).stdout)
+    assert out["ran"]["submitted"] == 1
+    con = sqlite3.connect(slurm)
+    owner, workdir = con.execute("SELECT lease_owner, workdir FROM runs").fetchone()
+    con.close()
+    job, wd = owner.removeprefix("slurm:"), Path(workdir)
+    _wait(lambda: (wd / "checkpoint.npz").exists(), 120, "the first checkpoint")
+    _preempt(job, [wd])
+    _wait(lambda: (wd / "outcome.json").exists(), 240, "the requeued run")
+    _wait(lambda: _state(job) not in ("RUNNING", "COMPLETING", "PENDING", "CONFIGURING", "REQUEUED"), 60, "the job's end")
+    counts = json.loads(cli("status", "--json", db=slurm).stdout)["campaigns"]["slurm-long"]
+    assert counts["done"] == 1
+    first, second = [json.loads(x) for x in (wd / "slurm" / "attempts.jsonl").read_text().splitlines()]
+    assert first["resumed_from_step"] == 0 and second["resumed_from_step"] > 0
+    assert first["job"] == second["job"] == job  # requeued: the same job
+    assert outcomes(slurm) == outcomes(local)
+
+
+def test_slurm_gpu_batch_preempted_is_requeued_and_resumes(tmp_path, monkeypatch):
+    """The same for a GPU batch: the requeued batch job resumes both runs from their checkpoints,
+    with the CPU's outcomes."""
+    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
+    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
+    path = gpu_spec(tmp_path / "gpu.yaml", duration=0.05e-6, checkpoint_interval=0.005e-6)
+    spec = yaml.safe_load(path.read_text())
+    spec["velocities"] = [5.0, 20.0]
+    path.write_text(yaml.safe_dump(spec))
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    cli("run", path, db=local)
+    copy_cache(local, slurm)
+    gpu = ("--executor", "slurm", "--device", "cuda", "--batch", "2", "--gpus-per-job", "0")
+    cli("run", path, *gpu, "--no-wait", db=slurm)
+    con = sqlite3.connect(slurm)
+    held = con.execute("SELECT lease_owner, workdir FROM runs").fetchall()
+    con.close()
+    job, wds = held[0][0].removeprefix("slurm:"), [Path(w) for _, w in held]
+    _wait(lambda: all((w / "checkpoint.npz").exists() for w in wds), 180, "both checkpoints")
+    _preempt(job, wds)
+    _wait(lambda: all((w / "outcome.json").exists() for w in wds), 240, "the requeued batch")
+    _wait(lambda: _state(job) not in ("RUNNING", "COMPLETING", "PENDING", "CONFIGURING"), 60, "the job's end")
+    counts = json.loads(cli("status", "--json", db=slurm).stdout)["campaigns"]["slurm-gpu"]
+    assert counts["done"] == 2
+    for w in wds:
+        first, second = [json.loads(x) for x in (w / "slurm" / "attempts.jsonl").read_text().splitlines()]
+        assert first["resumed_from_step"] == 0 and second["resumed_from_step"] > 0
+        assert first["job"] == second["job"] == job
+    assert outcomes(slurm) == outcomes(local)
