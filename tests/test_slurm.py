@@ -211,11 +211,24 @@ GPU_SPEC = {"name": "slurm-gpu", "aggregates": {"n_grains": 10, "filling_factor"
                     "output_interval": 0.0025e-6, "gap": 2.0e-9}}
 
 
-def gpu_spec(path: Path, **run) -> Path:
+def gpu_campaign(tmp_path, monkeypatch, velocities, **run):
+    """A GPU spec at these velocities, with numba's CUDA simulator in the jobs (the driver's
+    environment, which Slurm passes on), run first on the local CPU for the reference outcomes.
+    Returns (spec path, local database, Slurm database, the local run's exit code); the Slurm
+    side starts from the local side's cached aggregates."""
+    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
+    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
     spec = json.loads(json.dumps(GPU_SPEC))
     spec["run"].update(run)
+    spec["velocities"] = list(velocities)
+    path = tmp_path / "gpu.yaml"
     path.write_text(yaml.safe_dump(spec))
-    return path
+    (tmp_path / "local").mkdir()
+    (tmp_path / "slurm").mkdir()
+    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
+    rc = cli("run", path, "--retry-limit", "1", db=local, check=False).returncode
+    copy_cache(local, slurm)
+    return path, local, slurm, rc
 
 
 def test_slurm_gpu_batches_under_the_simulator(tmp_path, monkeypatch):
@@ -223,17 +236,8 @@ def test_slurm_gpu_batches_under_the_simulator(tmp_path, monkeypatch):
     two runs, under numba's CUDA simulator in the jobs (the driver's environment, which Slurm
     passes on); the stored outcomes are the CPU's, bit for bit. A run that fails in its batch
     (2000 m/s: an overlap past the safe bound) is stored as failed with its reason, as on the CPU."""
-    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
-    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
-    path = gpu_spec(tmp_path / "gpu.yaml")
-    spec = yaml.safe_load(path.read_text())
-    spec["velocities"] = [5.0, 10.0, 20.0, 2000.0]
-    path.write_text(yaml.safe_dump(spec))
-    (tmp_path / "local").mkdir()
-    (tmp_path / "slurm").mkdir()
-    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
-    assert cli("run", path, "--retry-limit", "1", db=local, check=False).returncode == 1
-    copy_cache(local, slurm)
+    path, local, slurm, rc = gpu_campaign(tmp_path, monkeypatch, [5.0, 10.0, 20.0, 2000.0])
+    assert rc == 1  # 2000 m/s fails on the CPU too
     res = cli("run", path, "--executor", "slurm", "--device", "cuda", "--batch", "2", "--retry-limit", "1",
               "--json", db=slurm, check=False)
     out = json.loads(res.stdout)
@@ -264,18 +268,10 @@ def test_slurm_gpu_batch_killed_then_resumed(tmp_path, monkeypatch):
     """A GPU batch job killed after its first checkpoints: `status` marks its runs interrupted,
     and `resume --executor slurm --device cuda` finishes both from their checkpoints, in one new
     batch, with the CPU's outcomes."""
-    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
-    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
     # 2 runs × 20 grains × 1000 steps in the simulator: killed after the first checkpoints (100 steps)
-    path = gpu_spec(tmp_path / "gpu.yaml", duration=0.05e-6, checkpoint_interval=0.005e-6)
-    spec = yaml.safe_load(path.read_text())
-    spec["velocities"] = [5.0, 20.0]
-    path.write_text(yaml.safe_dump(spec))
-    (tmp_path / "local").mkdir()
-    (tmp_path / "slurm").mkdir()
-    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
-    cli("run", path, db=local)
-    copy_cache(local, slurm)
+    path, local, slurm, rc = gpu_campaign(tmp_path, monkeypatch, [5.0, 20.0], duration=0.05e-6,
+                                          checkpoint_interval=0.005e-6)
+    assert rc == 0
     gpu = ("--executor", "slurm", "--device", "cuda", "--batch", "2", "--gpus-per-job", "0")
     out = json.loads(cli("run", path, *gpu, "--no-wait", "--json", db=slurm).stdout)
     assert out["ran"]["submitted"] == 2 and out["ran"]["waiting"] == 2
@@ -310,17 +306,8 @@ def test_slurm_gpu_batch_failure_seen_by_status(tmp_path, monkeypatch):
     """`run --no-wait`: nobody waits on the batch job, so a run that failed inside it is found by
     `status` from the job's result file once the job is over (stored failed, with its reason),
     and its batch partner's outcome is ingested as the CPU's."""
-    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
-    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
-    path = gpu_spec(tmp_path / "gpu.yaml")
-    spec = yaml.safe_load(path.read_text())
-    spec["velocities"] = [5.0, 2000.0]
-    path.write_text(yaml.safe_dump(spec))
-    (tmp_path / "local").mkdir()
-    (tmp_path / "slurm").mkdir()
-    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
-    assert cli("run", path, "--retry-limit", "1", db=local, check=False).returncode == 1
-    copy_cache(local, slurm)
+    path, local, slurm, rc = gpu_campaign(tmp_path, monkeypatch, [5.0, 2000.0])
+    assert rc == 1
     out = json.loads(cli("run", path, "--executor", "slurm", "--device", "cuda", "--batch", "2",
                          "--gpus-per-job", "0", "--no-wait", "--json", db=slurm).stdout)
     assert out["ran"]["submitted"] == 2 and out["ran"]["waiting"] == 2
@@ -389,17 +376,9 @@ def test_slurm_preempted_job_is_requeued_and_resumes(tmp_path):
 def test_slurm_gpu_batch_preempted_is_requeued_and_resumes(tmp_path, monkeypatch):
     """The same for a GPU batch: the requeued batch job resumes both runs from their checkpoints,
     with the CPU's outcomes."""
-    pytest.importorskip("numba_cuda", reason="numba-cuda not installed (pip install -e '.[test]')")
-    monkeypatch.setenv("NUMBA_ENABLE_CUDASIM", "1")
-    path = gpu_spec(tmp_path / "gpu.yaml", duration=0.05e-6, checkpoint_interval=0.005e-6)
-    spec = yaml.safe_load(path.read_text())
-    spec["velocities"] = [5.0, 20.0]
-    path.write_text(yaml.safe_dump(spec))
-    (tmp_path / "local").mkdir()
-    (tmp_path / "slurm").mkdir()
-    local, slurm = tmp_path / "local" / "db.sqlite", tmp_path / "slurm" / "db.sqlite"
-    cli("run", path, db=local)
-    copy_cache(local, slurm)
+    path, local, slurm, rc = gpu_campaign(tmp_path, monkeypatch, [5.0, 20.0], duration=0.05e-6,
+                                          checkpoint_interval=0.005e-6)
+    assert rc == 0
     gpu = ("--executor", "slurm", "--device", "cuda", "--batch", "2", "--gpus-per-job", "0")
     cli("run", path, *gpu, "--no-wait", db=slurm)
     con = sqlite3.connect(slurm)
