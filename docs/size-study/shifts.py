@@ -6,10 +6,12 @@ shift from the reference and its ratio to it, from the JSON of `dustcollide repo
     python docs/size-study/shifts.py default.json damping.json ... [--plot choices.png]
     python docs/size-study/shifts.py --n 3000 size-3000.json geometry-3000.json   # the geometries
     python docs/size-study/shifts.py --n 300 docs/validation/results.csv docs/validation/results.csv
+    python docs/size-study/shifts.py --n 3000 --campaign size-3000 docs/validation/results.csv docs/validation/results.csv
 
-The reference is the first sph-sph curve at N grains (--n, default 1000) in the first file; the
-variants are every other curve at that N of the other files, whatever its geometry (the model's
-choices are sph-sph curves; geometry-3000's are the ellipsoid geometries). Each ratio's 95 %
+The reference is the first sph-sph curve at N grains (--n, default 1000) in the first file (in
+campaign --campaign, if given); the variants are every other curve at that N of the other
+files, whatever its geometry (the model's choices are sph-sph curves; geometry-3000's are the
+ellipsoid geometries). Each ratio's 95 %
 interval is `kernel.critical.critical_ratio`'s: the two curves' replicas resampled
 independently, the ratio of each pair of resampled crossings, from 100 000 resamples
 (conservative: coverage 0.994-1.000 with 2-3 replicas per velocity, tests/test_critical.py). A
@@ -118,11 +120,17 @@ def main(args):
                                           "is the reference")
     parser.add_argument("variants", nargs="+", help="report JSON files (or results.csv) with the variants' curves")
     parser.add_argument("--n", type=int, default=1000, help="grains per aggregate (default 1000)")
+    parser.add_argument("--campaign", help="the reference's campaign in the first file (default: its first "
+                                           "with an sph-sph curve at N)")
     parser.add_argument("--plot", help="draw the values and intervals to this image file")
     opts = parser.parse_args(args)
     out, n_grains, paths = opts.plot, opts.n, [opts.reference, *opts.variants]
-    ref_campaign, default, ref_curve = [(c, g, cv) for c, g, n, cv in curves(paths[0])
-                                        if g["geometry"] == "sph-sph" and n == n_grains][0]
+    refs = [(c, g, cv) for c, g, n, cv in curves(paths[0]) if g["geometry"] == "sph-sph" and n == n_grains
+            and opts.campaign in (None, c)]
+    if not refs:
+        parser.error(f"{paths[0]}: no sph-sph curve at N = {n_grains}"
+                     + (f" in campaign {opts.campaign!r}" if opts.campaign else ""))
+    ref_campaign, default, ref_curve = refs[0]
     print("| variant | replicas | v_fu [m/s], 95 % interval | shift | ratio, 95 % interval | "
           "v_gr [m/s], 95 % interval | shift | ratio, 95 % interval |")
     print("|---|---|---|---|---|---|---|---|")
