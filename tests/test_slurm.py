@@ -331,17 +331,20 @@ def _preempt(job, workdirs):
     """SIGUSR2 to the job's steps, as Slurm sends it; returns once every run has started again.
     Slurm holds a requeued job for about two minutes before it is eligible, so that the node is
     clean; here it is released as soon as the first start's processes are gone (released while
-    they linger, the second start fails at once)."""
+    they linger, the second start fails at once), and released again while it stays pending
+    (within the 240 s the hold itself ends anyway)."""
     subprocess.run(["scancel", "--signal=USR2", job], check=True)
     steps = f"slurmstepd: \\[{job.split('_')[0]}\\."
 
-    def released():
-        gone = subprocess.run(["pgrep", "-f", steps], capture_output=True).returncode == 1
-        return _state(job) == "PENDING" and gone
-    _wait(released, 60, "the requeue")
-    subprocess.run(["scontrol", "update", f"JobId={job}", "StartTime=now"], check=True)
-    _wait(lambda: all(len((w / "slurm" / "attempts.jsonl").read_text().splitlines()) == 2 for w in workdirs),
-          120, "the requeued job's start")
+    def restarted():
+        if all(len((w / "slurm" / "attempts.jsonl").read_text().splitlines()) == 2 for w in workdirs):
+            return True
+        # again and again: a release while the requeue is still being processed can be undone
+        if _state(job) == "PENDING" and subprocess.run(["pgrep", "-f", steps], capture_output=True).returncode == 1:
+            subprocess.run(["scontrol", "update", f"JobId={job}", "StartTime=now"], capture_output=True)
+            time.sleep(1)
+        return False
+    _wait(restarted, 240, "the requeued job's start")
 
 
 def test_slurm_preempted_job_is_requeued_and_resumes(tmp_path):
