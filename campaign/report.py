@@ -70,7 +70,7 @@ def build_report(engine, campaign: str | None = None, n_boot: int = 1000,
                      "tau_small_n": r.tau_small_n, "tau_large_n": r.tau_large_n,
                      "tau_notes": [f.get("note") for f in fits] if fits else None})
     groups = [{"sweep": json.loads(sweep), "geometry": geom,
-               **_group_entry(by_group[(sweep, geom)], sizes[(sweep, geom)],
+               **group_entry(by_group[(sweep, geom)], sizes[(sweep, geom)],
                               unfinished.get((sweep, geom), []), n_boot)}
               for sweep, geom in by_group]
     with Session(engine) as s:
@@ -208,7 +208,7 @@ def sweep_series(groups, n_target: int = 20000) -> list[dict]:
     return out
 
 
-def _group_entry(curve, sizes, unfinished, n_boot) -> dict:
+def group_entry(curve, sizes, unfinished, n_boot) -> dict:
     """v_fu and v_gr of one growth-ratio curve (a geometry at one sweep point)."""
     vs = sorted(curve)
     mean = {f"{v:g}": sum(curve[v]) / len(curve[v]) for v in vs}

@@ -317,14 +317,13 @@ def critical_velocities(velocities, growth_ratios_per_replica=None, n_boot: int 
     """
     _check(ci, method, max_gap)
     vs, reps = _replicas(velocities, growth_ratios_per_replica)
-    mean, point, _, intervals = _levels(vs, reps, n_boot, np.random.default_rng(seed), ci, method,
-                                        max_gap)
+    mean, point, resampled, intervals = _levels(vs, reps, n_boot, np.random.default_rng(seed), ci,
+                                                method, max_gap)
     crossings = {}
     for k, c in point.items():
         d = asdict(c)
         d["bracket"] = list(c.bracket) if c.bracket is not None else None
         crossings[k] = d
-    boot = n_boot > 0 and max(r.size for r in reps) >= 2
     return {
         "v_fu": point["v_fu"].value,
         "v_gr": point["v_gr"].value,
@@ -337,7 +336,7 @@ def critical_velocities(velocities, growth_ratios_per_replica=None, n_boot: int 
         "ci_level": ci,
         "method": method,
         "max_gap": max_gap,
-        "n_boot": int(n_boot) if boot else 0,
+        "n_boot": 0 if resampled["v_fu"] is None else int(n_boot),
         "n_boot_valid": {k: iv["n_crossed"] for k, iv in intervals.items()},
         "intervals": intervals,
     }
@@ -373,17 +372,19 @@ def critical_ratio(variant, reference, n_boot: int = 1000, seed: int = 0, ci: fl
     """
     _check(ci, method, max_gap)
     rng = np.random.default_rng(seed)
-    sides = {}
+    single, point, resampled, interval = {}, {}, {}, {}  # per side: "variant", "reference"
     for name, curve in (("variant", variant), ("reference", reference)):
         vs, reps = _replicas(curve, None)  # one generator, drawn in turn: independent resamples
-        single = [float(v) for v, r in zip(vs, reps) if r.size < 2]
-        sides[name] = (single, *_levels(vs, reps, n_boot, rng, ci, method, max_gap)[1:])
+        single[name] = [float(v) for v, r in zip(vs, reps) if r.size < 2]
+        _, point[name], resampled[name], interval[name] = _levels(vs, reps, n_boot, rng, ci, method,
+                                                                  max_gap)
     out = {"ci_level": ci, "method": method, "n_boot": int(n_boot)}
     for k in ("v_fu", "v_gr"):
         notes, own = [], []
-        for name, (_, point, _, iv) in sides.items():
-            own += [f"{name}: {t}" for t in (point[k].note, point[k].gap_flag, iv[k]["note"]) if t]
-        values = {name: side[1][k].value for name, side in sides.items()}
+        for name in point:
+            c = point[name][k]
+            own += [f"{name}: {t}" for t in (c.note, c.gap_flag, interval[name][k]["note"]) if t]
+        values = {name: p[k].value for name, p in point.items()}
         entry = {"ratio": None, "ci": None}
         if None in values.values():
             which = [f"the {name}" for name, v in values.items() if v is None]
@@ -391,15 +392,15 @@ def critical_ratio(variant, reference, n_boot: int = 1000, seed: int = 0, ci: fl
                          f"no {k} crossing")
         else:
             entry["ratio"] = values["variant"] / values["reference"]
-            single = [f"the {name} at {_fmt_v(side[0])} m/s" for name, side in sides.items() if side[0]]
-            lacking = [f"the {name}" for name, side in sides.items() if side[3][k]["ci"] is None]
-            if single:
-                notes.append(f"no interval: one replica at a sampled velocity of {' and '.join(single)}")
+            held = [f"the {name} at {_fmt_v(vs)} m/s" for name, vs in single.items() if vs]
+            lacking = [f"the {name}" for name, iv in interval.items() if iv[k]["ci"] is None]
+            if held:
+                notes.append(f"no interval: one replica at a sampled velocity of {' and '.join(held)}")
             elif lacking:
                 notes.append(f"no interval: {' and '.join(lacking)} "
                              f"{'has' if len(lacking) == 1 else 'have'} no {k} interval")
             else:
-                ca, cb = sides["variant"][2][k], sides["reference"][2][k]
+                ca, cb = resampled["variant"][k], resampled["reference"][k]
                 with np.errstate(divide="ignore", invalid="ignore"):
                     r = ca / cb
                 high = (ca == np.inf) | (cb == -np.inf)

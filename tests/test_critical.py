@@ -264,11 +264,16 @@ def _true_curve(v, v0, w):
     return 0.04 + 1.91 / (1 + np.exp((np.asarray(v) - v0) / w))
 
 
+def _targets(mu):
+    """v_fu and v_gr of the interpolant of decreasing true means at V9, inverted directly
+    (independent of `crossing`)."""
+    return {k: float(np.interp(lev, mu[::-1], np.array(V9)[::-1])) for k, lev in
+            (("v_fu", 1.5), ("v_gr", 1.0))}
+
+
 def _coverage(v0, w, sd, method, n_replicas=3):
     mu = _true_curve(V9, v0, w)
-    # the interpolant of decreasing true means, inverted directly (independent of `crossing`)
-    target = {k: float(np.interp(lev, mu[::-1], np.array(V9)[::-1])) for k, lev in
-              (("v_fu", 1.5), ("v_gr", 1.0))}
+    target = _targets(mu)
     rng = np.random.default_rng(2024)
     covered = {k: 0 for k in target}
     intervals = {k: 0 for k in target}
@@ -370,9 +375,7 @@ RATIO_CASES = [((5.5, 1.2), (5.5, 1.2), 0.1), ((4.6, 1.0), (5.5, 1.2), 0.1)]
 
 def _ratio_coverage(var, ref, sd, n_replicas=2):
     mu_v, mu_r = _true_curve(V9, *var), _true_curve(V9, *ref)
-    grid = np.array(V9)[::-1]
-    target = {k: float(np.interp(lev, mu_v[::-1], grid) / np.interp(lev, mu_r[::-1], grid))
-              for k, lev in (("v_fu", 1.5), ("v_gr", 1.0))}
+    target = {k: v / _targets(mu_r)[k] for k, v in _targets(mu_v).items()}
     rng = np.random.default_rng(2025)
     covered = {k: 0 for k in target}
     given = {k: 0 for k in target}

@@ -28,7 +28,8 @@ import csv
 import json
 import sys
 
-from dustcollide.kernel.critical import critical_ratio, critical_velocities
+from dustcollide.campaign.report import group_entry
+from dustcollide.kernel.critical import critical_ratio
 
 EDGE = 0.02
 N_BOOT = 100_000
@@ -52,17 +53,15 @@ def curves(path):
 
 
 def csv_curves(path):
-    groups = {}
+    groups, sizes = {}, {}
     for r in csv.DictReader(open(path)):
         if r["status"] == "done":
             key = (r["campaign"], r["geometry"], r["sweep"], int(r["n_grains_1"]))
             groups.setdefault(key, {}).setdefault(float(r["velocity"]), []).append(float(r["growth_ratio"]))
-    for (campaign, geometry, sweep, n), curve in groups.items():
-        cv = critical_velocities(curve)
-        g = {"geometry": geometry, "sweep": json.loads(sweep) or None,
-             "replicas": {f"{v:g}": len(x) for v, x in curve.items()}}
-        for k in ("v_fu", "v_gr"):
-            g.update({k: cv[k], f"{k}_ci": cv["ci"][k], f"{k}_bound": cv["bounds"][k]})
+            sizes.setdefault(key, set()).add((int(r["n_grains_1"]), int(r["n_grains_2"])))
+    for key, curve in groups.items():
+        campaign, geometry, sweep, n = key
+        g = {"sweep": json.loads(sweep), "geometry": geometry, **group_entry(curve, sizes[key], [], 1000)}
         yield campaign, g, n, curve
 
 
