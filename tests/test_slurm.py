@@ -329,18 +329,26 @@ def test_slurm_gpu_batch_failure_seen_by_status(tmp_path, monkeypatch):
 
 def _preempt(job, workdirs):
     """SIGUSR2 to the job's steps, as Slurm sends it; returns once every run has started again.
-    Slurm holds a requeued job for about two minutes before it is eligible, so that the node is
-    clean; here it is released as soon as the first start's processes are gone (released while
-    they linger, the second start fails at once), and released again while it stays pending
-    (within the 240 s the hold itself ends anyway)."""
+    Slurm holds a requeued job for about two minutes before it is eligible; here it is released
+    early, but only two seconds after the first start's processes are gone: slurmd revokes the
+    job's credential when it kills it and compares credentials in whole seconds, so a start in
+    the same second as the kill is refused ("Job credential revoked") and the job fails. It is
+    released again while it stays pending (within the 240 s the hold itself ends anyway)."""
     subprocess.run(["scancel", "--signal=USR2", job], check=True)
     steps = f"slurmstepd: \\[{job.split('_')[0]}\\."
+    gone = []  # when the job was first seen pending with its first start's processes gone
 
     def restarted():
         if all(len((w / "slurm" / "attempts.jsonl").read_text().splitlines()) == 2 for w in workdirs):
             return True
-        # again and again: a release while the requeue is still being processed can be undone
-        if _state(job) == "PENDING" and subprocess.run(["pgrep", "-f", steps], capture_output=True).returncode == 1:
+        state = _state(job)
+        assert state not in ("FAILED", "CANCELLED", "COMPLETED"), f"job {job} is {state} before its second start"
+        if state != "PENDING" or subprocess.run(["pgrep", "-f", steps], capture_output=True).returncode != 1:
+            return False
+        if not gone:
+            gone.append(time.time())
+        if time.time() - gone[0] >= 2.0:
+            # again and again: a release while the requeue is still being processed can be undone
             subprocess.run(["scontrol", "update", f"JobId={job}", "StartTime=now"], capture_output=True)
             time.sleep(1)
         return False
