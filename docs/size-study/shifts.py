@@ -56,13 +56,14 @@ def csv_curves(path):
     groups, sizes = {}, {}
     for r in csv.DictReader(open(path)):
         if r["status"] == "done":
-            key = (r["campaign"], r["geometry"], r["sweep"], int(r["n_grains_1"]))
+            key = (r["campaign"], r["geometry"], r["sweep"])
             groups.setdefault(key, {}).setdefault(float(r["velocity"]), []).append(float(r["growth_ratio"]))
             sizes.setdefault(key, set()).add((int(r["n_grains_1"]), int(r["n_grains_2"])))
     for key, curve in groups.items():
-        campaign, geometry, sweep, n = key
+        campaign, geometry, sweep = key
         g = {"sweep": json.loads(sweep), "geometry": geometry, **group_entry(curve, sizes[key], [], 1000)}
-        yield campaign, g, n, curve
+        n = {n1 for n1, _ in sizes[key]}  # as from a report: N of the first aggregate, if one
+        yield campaign, g, n.pop() if len(n) == 1 else None, curve
 
 
 def cell(g, k, ref, ratio):
@@ -85,7 +86,7 @@ def cell(g, k, ref, ratio):
 
 
 def plot(rows, path):
-    """Each variant's v_fu and v_gr with its 95 % interval, the default's interval shaded."""
+    """Each variant's v_fu and v_gr with its 95 % interval, the reference's interval shaded."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -129,17 +130,17 @@ def main(args):
     if not refs:
         parser.error(f"{paths[0]}: no sph-sph curve at N = {n_grains}"
                      + (f" in campaign {opts.campaign!r}" if opts.campaign else ""))
-    ref_campaign, default, ref_curve = refs[0]
+    ref_campaign, ref, ref_curve = refs[0]
     print("| variant | replicas | v_fu [m/s], 95 % interval | shift | ratio, 95 % interval | "
           "v_gr [m/s], 95 % interval | shift | ratio, 95 % interval |")
     print("|---|---|---|---|---|---|---|---|")
-    rows = [(ref_curve, default, "default")] + [
+    rows = [(ref_curve, ref, label(ref_campaign, ref) + " (reference)")] + [
         (cv, g, label(c, g)) for p in paths[1:] for c, g, n, cv in curves(p)
-        if n == n_grains and (c, g["geometry"], g["sweep"]) != (ref_campaign, "sph-sph", default["sweep"])]
-    for cv, g, name in rows:
+        if n == n_grains and (c, g["geometry"], g["sweep"]) != (ref_campaign, "sph-sph", ref["sweep"])]
+    for i, (cv, g, name) in enumerate(rows):
         ratio = critical_ratio(cv, ref_curve, n_boot=N_BOOT)
-        cells = [*cell(g, "v_fu", default, ratio), *cell(g, "v_gr", default, ratio)]
-        if name == "default":
+        cells = [*cell(g, "v_fu", ref, ratio), *cell(g, "v_gr", ref, ratio)]
+        if i == 0:
             cells = [cells[0], "", "", cells[3], "", ""]
         counts = sorted(set(g["replicas"].values())) or [0]
         reps = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
