@@ -1,13 +1,17 @@
 """The size series' held-out check: the power law fitted (weighted, kernel/scaling.py) to the
-sizes that have replica intervals, and its prediction at each size that has none (a single
-replica), with the 95 % delta-method interval, against the value measured there.
+other sizes that have replica intervals, and its prediction at the held-out size, with the 95 %
+delta-method interval, against the value measured there.
 
     dustcollide report --campaign size-300-1000 --campaign size-3000 --campaign size-6000 --json > series.json
-    python docs/size-study/holdout.py series.json
+    python docs/size-study/holdout.py series.json               # hold out the single-replica sizes
+    python docs/size-study/holdout.py series.json --hold 6000   # hold out N = 6000
 
-The measured single-replica value carries its own replica scatter, which it cannot show; the
-script prints the per-replica standard deviation at the fitted sizes for scale (the crossing of
-each replica's own curve, as `dustcollide report` takes the replica-mean one)."""
+A measured value with a replica interval is compared through z = (measured - predicted) /
+sqrt(se_pred^2 + se_meas^2), se_meas the interval's half-width / 1.96, as the fit weights the
+sizes. A single-replica value carries its own replica scatter, which it cannot show; the script
+prints the per-replica standard deviation at the fitted sizes for scale (the crossing of each
+replica's own curve, as `dustcollide report` takes the replica-mean one)."""
+import argparse
 import json
 import sys
 
@@ -32,18 +36,31 @@ def per_replica(report, n):
     return out
 
 
-def main(path):
-    report = json.load(open(path))
+def main(args):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("series", help="JSON of `dustcollide report --campaign A --campaign B ... --json`")
+    parser.add_argument("--hold", type=int, action="append",
+                        help="a size to hold out (repeatable; default: the sizes with a single replica)")
+    opts = parser.parse_args(args)
+    report = json.load(open(opts.series))
     series = [sw for sw in report["sweeps"] if sw["geometry"] == "sph-sph" and sw["axis"] == "aggregates.n_grains"]
     if not series:
-        sys.exit(f"{path}: no sph-sph size series (expected `dustcollide report --campaign A --campaign B ... --json`)")
+        parser.error(f"{opts.series}: no sph-sph size series (expected `dustcollide report --campaign A "
+                     f"--campaign B ... --json`)")
     points = series[0]["points"]
-    single = {g["sweep"].get("aggregates.n_grains") for g in report["groups"]
-              if g["geometry"] == "sph-sph" and g["replicas"] and max(g["replicas"].values()) == 1}
+    if opts.hold:
+        hold = set(opts.hold)
+        sizes = [int(p["x"]) for p in points]
+        if hold - set(sizes):
+            parser.error(f"--hold: no size {min(hold - set(sizes))} in the series (it has "
+                         f"{', '.join(map(str, sizes))})")
+    else:
+        hold = {g["sweep"].get("aggregates.n_grains") for g in report["groups"]
+                if g["geometry"] == "sph-sph" and g["replicas"] and max(g["replicas"].values()) == 1}
     spread = {int(p["x"]): per_replica(report, int(p["x"])) for p in points}
     for k in LEVELS:
-        fit = [p for p in points if p[k] is not None and p[f"{k}_ci"]]
-        held = [p for p in points if p[k] is not None and not p[f"{k}_ci"] and p["x"] in single]
+        fit = [p for p in points if p[k] is not None and p[f"{k}_ci"] and p["x"] not in hold]
+        held = [p for p in points if p[k] is not None and p["x"] in hold]
         sigma = [(p[f"{k}_ci"][1] - p[f"{k}_ci"][0]) / (2 * 1.96) for p in fit]
         for p in held:
             law = fit_power_law([q["x"] for q in fit], [q[k] for q in fit], sigma, n_target=p["x"])
@@ -51,18 +68,24 @@ def main(path):
                 print(f"{k}: power law not fitted: {law['note']}")
                 continue
             pred = law["prediction"]
+            sizes = ", ".join(f"{q['x']:g}" for q in fit)
+            head = (f"{k}: power law over N = {sizes} "
+                    f"(beta = {law['params']['beta']:.3f} +- {law['se']['beta']:.3f}, chi2 = {law['chi2']:.2f}, "
+                    f"dof {law['dof']}) predicts {pred['v']:.2f} [{pred['interval'][0]:.2f}, "
+                    f"{pred['interval'][1]:.2f}] m/s (se {pred['se']:.2f}) at N = {p['x']:g}; measured {p[k]:.2f}")
+            if p[f"{k}_ci"]:
+                lo, hi = p[f"{k}_ci"]
+                se = (hi - lo) / (2 * 1.96)
+                z = (p[k] - pred["v"]) / np.hypot(pred["se"], se)
+                print(f"{head} [{lo:.2f}, {hi:.2f}] m/s (se {se:.2f}): z = {z:+.2f}")
+                continue
             sds = []
             for q in fit:
                 reps = [r[k] for r in spread[int(q["x"])] if r[k] is not None]
                 if len(reps) > 1:
                     sds.append(f"N = {q['x']:g}: {np.std(reps, ddof=1):.2f} ({len(reps)} replicas)")
-            sizes = ", ".join(f"{q['x']:g}" for q in fit)
-            print(f"{k}: power law over N = {sizes} "
-                  f"(beta = {law['params']['beta']:.3f} +- {law['se']['beta']:.3f}, chi2 = {law['chi2']:.2f}, "
-                  f"dof {law['dof']}) predicts {pred['v']:.2f} [{pred['interval'][0]:.2f}, "
-                  f"{pred['interval'][1]:.2f}] m/s at N = {p['x']:g}; measured {p[k]:.2f} m/s "
-                  f"(one replica; per-replica SD {'; '.join(sds) or 'unknown'})")
+            print(f"{head} m/s (one replica; per-replica SD {'; '.join(sds) or 'unknown'})")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1:])
