@@ -327,6 +327,10 @@ def test_slurm_gpu_batch_failure_seen_by_status(tmp_path, monkeypatch):
     assert outcomes(slurm) == outcomes(local)
 
 
+ENDED = ("COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "NODE_FAIL", "BOOT_FAIL", "OUT_OF_MEMORY",
+         "PREEMPTED", "DEADLINE")  # Slurm's terminal job states
+
+
 def _preempt(job, workdirs):
     """SIGUSR2 to the job's steps, as Slurm sends it; returns once every run has started again.
     Slurm holds a requeued job for about two minutes before it is eligible; here it is released
@@ -338,11 +342,16 @@ def _preempt(job, workdirs):
     steps = f"slurmstepd: \\[{job.split('_')[0]}\\."
     gone = []  # when the job was first seen pending with its first start's processes gone
 
+    def started_again():
+        return all(len((w / "slurm" / "attempts.jsonl").read_text().splitlines()) == 2 for w in workdirs)
+
     def restarted():
-        if all(len((w / "slurm" / "attempts.jsonl").read_text().splitlines()) == 2 for w in workdirs):
+        if started_again():
             return True
         state = _state(job)
-        assert state not in ("FAILED", "CANCELLED", "COMPLETED"), f"job {job} is {state} before its second start"
+        # over, or held where StartTime cannot release it: fail now, not after 240 s
+        assert state not in ENDED + ("REQUEUE_HOLD",) or started_again(), \
+            f"job {job} is {state} before every run started again"
         if state != "PENDING" or subprocess.run(["pgrep", "-f", steps], capture_output=True).returncode != 1:
             return False
         if not gone:
