@@ -8,7 +8,9 @@ delta-method interval, against the value measured there.
 
 A measured value with a replica interval is compared through z = (measured - predicted) /
 sqrt(se_pred^2 + se_meas^2), se_meas the interval's half-width / 1.96, as the fit weights the
-sizes. A single-replica value carries its own replica scatter, which it cannot show; the script
+sizes. z is approximate: the bootstrap intervals are asymmetric and conservative, not normal, and
+se_pred takes the sizes' sigmas as known; where the fit's chi2/dof exceeds 1 a second z is
+printed with se_pred scaled by sqrt(chi2/dof). A value without an interval carries its own replica scatter, which it cannot show; the script
 prints the per-replica standard deviation at the fitted sizes for scale (the crossing of each
 replica's own curve, as `dustcollide report` takes the replica-mean one)."""
 import argparse
@@ -40,7 +42,7 @@ def main(args):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("series", help="JSON of `dustcollide report --campaign A --campaign B ... --json`")
     parser.add_argument("--hold", type=int, action="append",
-                        help="a size to hold out (repeatable; default: the sizes with a single replica)")
+                        help="a size to hold out (repeatable; default: per level, the sizes without an interval)")
     opts = parser.parse_args(args)
     report = json.load(open(opts.series))
     series = [sw for sw in report["sweeps"] if sw["geometry"] == "sph-sph" and sw["axis"] == "aggregates.n_grains"]
@@ -48,19 +50,20 @@ def main(args):
         parser.error(f"{opts.series}: no sph-sph size series (expected `dustcollide report --campaign A "
                      f"--campaign B ... --json`)")
     points = series[0]["points"]
-    if opts.hold:
-        hold = set(opts.hold)
-        sizes = [int(p["x"]) for p in points]
-        if hold - set(sizes):
-            parser.error(f"--hold: no size {min(hold - set(sizes))} in the series (it has "
-                         f"{', '.join(map(str, sizes))})")
-    else:
-        hold = {g["sweep"].get("aggregates.n_grains") for g in report["groups"]
-                if g["geometry"] == "sph-sph" and g["replicas"] and max(g["replicas"].values()) == 1}
-    spread = {int(p["x"]): per_replica(report, int(p["x"])) for p in points}
+    sizes = [int(p["x"]) for p in points]
+    if opts.hold and set(opts.hold) - set(sizes):
+        parser.error(f"--hold: no size {min(set(opts.hold) - set(sizes))} in the series (it has "
+                     f"{', '.join(map(str, sizes))})")
+    replicas = {g["sweep"].get("aggregates.n_grains"): sorted(set(g["replicas"].values()))
+                for g in report["groups"] if g["geometry"] == "sph-sph" and g["replicas"]}
+    spread = {n: per_replica(report, n) for n in sizes}
     for k in LEVELS:
-        fit = [p for p in points if p[k] is not None and p[f"{k}_ci"] and p["x"] not in hold]
-        held = [p for p in points if p[k] is not None and p["x"] in hold]
+        # held out: the sizes named, or else those without an interval at this level
+        hold = set(opts.hold) if opts.hold else {int(p["x"]) for p in points if not p[f"{k}_ci"]}
+        fit = [p for p in points if p[k] is not None and p[f"{k}_ci"] and int(p["x"]) not in hold]
+        held = [p for p in points if p[k] is not None and int(p["x"]) in hold]
+        if not held:
+            print(f"{k}: no size held out (every size has an interval; name one with --hold)")
         sigma = [(p[f"{k}_ci"][1] - p[f"{k}_ci"][0]) / (2 * 1.96) for p in fit]
         for p in held:
             law = fit_power_law([q["x"] for q in fit], [q[k] for q in fit], sigma, n_target=p["x"])
@@ -68,8 +71,8 @@ def main(args):
                 print(f"{k}: power law not fitted: {law['note']}")
                 continue
             pred = law["prediction"]
-            sizes = ", ".join(f"{q['x']:g}" for q in fit)
-            head = (f"{k}: power law over N = {sizes} "
+            fitted = ", ".join(f"{q['x']:g}" for q in fit)
+            head = (f"{k}: power law over N = {fitted} "
                     f"(beta = {law['params']['beta']:.3f} +- {law['se']['beta']:.3f}, chi2 = {law['chi2']:.2f}, "
                     f"dof {law['dof']}) predicts {pred['v']:.2f} [{pred['interval'][0]:.2f}, "
                     f"{pred['interval'][1]:.2f}] m/s (se {pred['se']:.2f}) at N = {p['x']:g}; measured {p[k]:.2f}")
@@ -77,15 +80,22 @@ def main(args):
                 lo, hi = p[f"{k}_ci"]
                 se = (hi - lo) / (2 * 1.96)
                 z = (p[k] - pred["v"]) / np.hypot(pred["se"], se)
-                print(f"{head} [{lo:.2f}, {hi:.2f}] m/s (se {se:.2f}): z = {z:+.2f}")
+                text = f"{head} [{lo:.2f}, {hi:.2f}] m/s (se {se:.2f}): z = {z:+.2f}"
+                scale = law["chi2"] / law["dof"]
+                if scale > 1:  # the fit's scatter exceeds its intervals: se_pred scaled by it as well
+                    z_scaled = (p[k] - pred["v"]) / np.hypot(pred["se"] * np.sqrt(scale), se)
+                    text += f", {z_scaled:+.2f} with se_pred scaled by sqrt(chi2/dof) = {np.sqrt(scale):.2f}"
+                print(text)
                 continue
             sds = []
             for q in fit:
                 reps = [r[k] for r in spread[int(q["x"])] if r[k] is not None]
                 if len(reps) > 1:
                     sds.append(f"N = {q['x']:g}: {np.std(reps, ddof=1):.2f} ({len(reps)} replicas)")
-            print(f"{head} m/s (one replica; per-replica SD {'; '.join(sds) or 'unknown'})")
-
+            counts = replicas.get(int(p["x"]), [1])
+            reps = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+            print(f"{head} m/s (no interval: {reps} replica(s) per velocity; per-replica SD "
+                  f"{'; '.join(sds) or 'unknown'})")
 
 if __name__ == "__main__":
     main(sys.argv[1:])
