@@ -10,9 +10,10 @@ A measured value with a replica interval is compared through z = (measured - pre
 sqrt(se_pred^2 + se_meas^2), se_meas the interval's half-width / 1.96, as the fit weights the
 sizes. z is approximate: the bootstrap intervals are asymmetric and conservative, not normal, and
 se_pred takes the sizes' sigmas as known; where the fit's chi2/dof exceeds 1 a second z is
-printed with se_pred scaled by sqrt(chi2/dof). A value without an interval carries its own replica scatter, which it cannot show; the script
-prints the per-replica standard deviation at the fitted sizes for scale (the crossing of each
-replica's own curve, as `dustcollide report` takes the replica-mean one)."""
+printed with se_pred scaled by sqrt(chi2/dof). A value without an interval carries its own
+replica scatter, which it cannot show; the script prints the per-replica standard deviation at
+the fitted sizes for scale (the crossing of each replica's own curve, as `dustcollide report`
+takes the replica-mean one)."""
 import argparse
 import json
 import sys
@@ -23,6 +24,11 @@ from dustcollide.kernel.critical import critical_velocities
 from dustcollide.kernel.scaling import fit_power_law
 
 LEVELS = ("v_fu", "v_gr")
+
+
+def standard_error(ci):
+    """A 95 % interval's half-width / 1.96: the sigma the size laws are weighted by."""
+    return (ci[1] - ci[0]) / (2 * 1.96)
 
 
 def per_replica(report, n):
@@ -64,7 +70,7 @@ def main(args):
         held = [p for p in points if p[k] is not None and int(p["x"]) in hold]
         if not held:
             print(f"{k}: no size held out (every size has an interval; name one with --hold)")
-        sigma = [(p[f"{k}_ci"][1] - p[f"{k}_ci"][0]) / (2 * 1.96) for p in fit]
+        sigma = [standard_error(p[f"{k}_ci"]) for p in fit]
         for p in held:
             law = fit_power_law([q["x"] for q in fit], [q[k] for q in fit], sigma, n_target=p["x"])
             if not law["ok"]:
@@ -78,13 +84,12 @@ def main(args):
                     f"{pred['interval'][1]:.2f}] m/s (se {pred['se']:.2f}) at N = {p['x']:g}; measured {p[k]:.2f}")
             if p[f"{k}_ci"]:
                 lo, hi = p[f"{k}_ci"]
-                se = (hi - lo) / (2 * 1.96)
-                z = (p[k] - pred["v"]) / np.hypot(pred["se"], se)
-                text = f"{head} [{lo:.2f}, {hi:.2f}] m/s (se {se:.2f}): z = {z:+.2f}"
-                scale = law["chi2"] / law["dof"]
+                se, d = standard_error(p[f"{k}_ci"]), p[k] - pred["v"]
+                text = f"{head} [{lo:.2f}, {hi:.2f}] m/s (se {se:.2f}): z = {d / np.hypot(pred['se'], se):+.2f}"
+                scale = np.sqrt(law["chi2"] / law["dof"])
                 if scale > 1:  # the fit's scatter exceeds its intervals: se_pred scaled by it as well
-                    z_scaled = (p[k] - pred["v"]) / np.hypot(pred["se"] * np.sqrt(scale), se)
-                    text += f", {z_scaled:+.2f} with se_pred scaled by sqrt(chi2/dof) = {np.sqrt(scale):.2f}"
+                    text += (f", {d / np.hypot(pred['se'] * scale, se):+.2f} with se_pred scaled by "
+                             f"sqrt(chi2/dof) = {scale:.2f}")
                 print(text)
                 continue
             sds = []
@@ -96,6 +101,7 @@ def main(args):
             reps = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
             print(f"{head} m/s (no interval: {reps} replica(s) per velocity; per-replica SD "
                   f"{'; '.join(sds) or 'unknown'})")
+
 
 if __name__ == "__main__":
     main(sys.argv[1:])
