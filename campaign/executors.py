@@ -49,9 +49,28 @@ def _spawn_pool(workers: int, **options) -> cf.ProcessPoolExecutor:
 
 
 class _OwnPool:
-    """Stop and close of an executor whose work runs in its own process pool (self.pool)."""
+    """An executor whose work runs in its own process pool (self.pool): submit, stop and close.
+
+    A worker that dies (killed, out of memory) breaks a ProcessPoolExecutor for good: its
+    running runs fail with BrokenProcessPool, and the next submit raises it. The runs still to
+    come then go to a fresh pool. A broken pool also never stops a worker it was starting at
+    that moment: that one waits for work for ever, and shutting the pool down, or the driver's
+    exit, would wait for it. So a broken pool's workers are killed before it is let go."""
 
     detached = False
+
+    def __init__(self, workers: int, **options):
+        self._pool_args = (workers, options)
+        self.pool = _spawn_pool(workers, **options)
+
+    def _submit(self, fn, *args):
+        try:
+            return self.pool.submit(fn, *args)
+        except cf.process.BrokenProcessPool:  # an earlier run's worker died; its runs have failed
+            self.stop()
+            workers, options = self._pool_args
+            self.pool = _spawn_pool(workers, **options)
+            return self.pool.submit(fn, *args)
 
     def stop(self):
         for p in list(getattr(self.pool, "_processes", {}).values()):
@@ -59,6 +78,8 @@ class _OwnPool:
         self.pool.shutdown(wait=False, cancel_futures=True)
 
     def close(self):
+        if getattr(self.pool, "_broken", False):
+            self.stop()
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -66,10 +87,10 @@ class LocalExecutor(_OwnPool):
     """Worker processes on this machine, one run at a time each."""
 
     def __init__(self, workers: int, threads: int):
-        self.pool = _spawn_pool(workers)
+        super().__init__(workers)
 
     def submit(self, spec_json, workdir, cache_dir, threads):
-        return self.pool.submit(_run, spec_json, workdir, cache_dir, threads)
+        return self._submit(_run, spec_json, workdir, cache_dir, threads)
 
 
 def _control(spec_json):
@@ -145,7 +166,7 @@ class CudaExecutor(_OwnPool):
     def __init__(self, batch: int):
         self.batch = max(1, int(batch))
         # a fresh process per batch: a CUDA error leaves its context unusable, not the next batch's
-        self.pool = _spawn_pool(1, max_tasks_per_child=1)
+        super().__init__(1, max_tasks_per_child=1)
         self.queued, self.current = [], None
 
     def free_slots(self, outstanding: int) -> int:
@@ -166,12 +187,7 @@ class CudaExecutor(_OwnPool):
         control = _control(self.queued[0][0])
         now = [q for q in self.queued if _control(q[0]) == control]
         self.queued = [q for q in self.queued if _control(q[0]) != control]
-        try:
-            self.current = self.pool.submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
-        except cf.process.BrokenProcessPool as exc:  # the worker died: these runs fail, the driver goes on
-            self.current = cf.Future()
-            self.current.set_exception(RuntimeError(f"GPU worker process lost: {exc}"))
-            self.pool = _spawn_pool(1, max_tasks_per_child=1)
+        self.current = self._submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
         for *_, handle in now:
             handle.batch = self.current
 

@@ -2,6 +2,7 @@
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import sqlite3
@@ -120,6 +121,80 @@ def test_kill_anywhere_then_resume(reference, tmp_path):
         assert got[3] == (4, 4)
         for f in (d / "dustcollide-runs" / "mini").glob("*/outcome.json"):
             json.loads(f.read_text())  # complete, never half-written
+
+
+def test_a_killed_worker_fails_its_pool_s_runs_and_the_driver_goes_on(reference, tmp_path):
+    """SIGKILL of one worker while both run: the driver neither hangs nor crashes; the runs of
+    the broken pool fail, the others finish in fresh workers, and resume does the rest."""
+    ref_dir, expected = reference
+    d = fresh(tmp_path, "oom", ref_dir)
+    db = d / "dustcollide.sqlite"
+    proc = subprocess.Popen([*CLI, "run", str(d / "mini.yaml"), "--workers", "2", "--db", str(db)],
+                            cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    running = d / "dustcollide-runs" / "mini"
+    deadline = time.monotonic() + 120
+    while len(list(running.glob("*/progress.json"))) < 2:  # both workers are stepping a run
+        assert time.monotonic() < deadline and proc.poll() is None, "the runs did not start"
+        time.sleep(0.05)
+    workers = [k for k in children(proc.pid) if b"resource_tracker" not in Path(f"/proc/{k}/cmdline").read_bytes()]
+    os.kill(workers[0], signal.SIGKILL)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, (out, err)
+    assert "Traceback" not in err, err
+    done, failed = map(int, re.search(r"done (\d+), failed (\d+)", out).groups())
+    # the killed worker's run fails, and the other's where the pool sees the death first
+    assert failed in (1, 2) and done == 4 - failed, out
+    assert out.count("BrokenProcessPool") == failed, out
+    cli("resume", db=db)
+    got = outcomes(db)
+    assert got[0] == expected[0] and got[1:] == expected[1:]
+
+
+def test_a_worker_lost_while_another_starts_leaves_no_worker_behind(tmp_path):
+    """A pool that breaks while it is starting a worker never stops that worker (it waits for
+    work for ever, and shutting the pool down waited for it). Forced here: the first worker is
+    killed after the second has started and before the pool has entered it in its table."""
+    script = tmp_path / "race.py"
+    script.write_text("""\
+import os, signal, sys, time
+import concurrent.futures.process as cfp
+from dustcollide.campaign.executors import LocalExecutor
+
+def spawn(self):
+    if not self._processes:
+        return start(self)
+    p = self._mp_context.Process(target=cfp._process_worker, args=(
+        self._call_queue, self._result_queue, self._initializer, self._initargs,
+        self._max_tasks_per_child))
+    p.start()
+    for q in list(self._processes.values()):
+        os.kill(q.pid, signal.SIGKILL)
+    time.sleep(1.0)  # the pool sees its first worker die and fails its runs
+    self._processes[p.pid] = p
+
+start, cfp.ProcessPoolExecutor._spawn_process = cfp.ProcessPoolExecutor._spawn_process, spawn
+
+def nap(s):
+    time.sleep(s)
+    return s
+
+if __name__ == "__main__":
+    ex = LocalExecutor(2, 1)
+    lost = [ex._submit(nap, 5.0) for _ in range(2)]
+    pids = list(ex.pool._processes)
+    for f in lost:
+        print(type(f.exception(timeout=30)).__name__, flush=True)
+    print("fresh pool:", ex._submit(nap, 0.1).result(timeout=60), flush=True)
+    ex.close()
+    left = [p for p in pids if os.path.exists(f"/proc/{p}") and
+            open(f"/proc/{p}/stat").read().split(")")[1].split()[0] != "Z"]
+    print("left:", left, flush=True)
+""")
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines() == ["BrokenProcessPool", "BrokenProcessPool", "fresh pool: 0.1",
+                                       "left: []"], res.stdout + res.stderr
 
 
 def test_numerical_failure_marks_the_run_failed_and_others_go_on(reference, tmp_path):
