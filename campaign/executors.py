@@ -27,12 +27,15 @@ except ImportError:  # pragma: no cover
     _Checkpointable, _DelayedSubmission = object, None
 
 
-def _die_with_parent() -> None:
-    """Linux: a worker gets SIGKILL when its driver dies, so no orphan runs on."""
+def _die_with_parent(parent: int) -> None:
+    """Linux: a worker gets SIGKILL when its driver dies, so no orphan runs on. A driver that
+    died while this worker was starting up sent no signal: then the worker ends here."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except OSError:
         pass
+    if os.getppid() != parent:
+        os._exit(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
 
 
@@ -45,7 +48,7 @@ def _spawn_pool(workers: int, **options) -> cf.ProcessPoolExecutor:
     """Worker processes on this machine, spawned (numba and threads start clean), each killed
     with its driver and leaving Ctrl-C to it."""
     return cf.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn"),
-                                  initializer=_die_with_parent, **options)
+                                  initializer=_die_with_parent, initargs=(os.getpid(),), **options)
 
 
 class _OwnPool:
@@ -72,15 +75,28 @@ class _OwnPool:
             self.pool = _spawn_pool(workers, **options)
             return self.pool.submit(fn, *args)
 
-    def stop(self):
-        for p in list(getattr(self.pool, "_processes", {}).values()):
+    def _kill_workers(self, workers) -> None:
+        for p in list(workers.values()):
             p.kill()
+
+    def stop(self):
+        """Kill the workers now (Ctrl-C; a broken pool): their runs keep their checkpoints."""
+        self._kill_workers(getattr(self.pool, "_processes", None) or {})
         self.pool.shutdown(wait=False, cancel_futures=True)
 
     def close(self):
-        if getattr(self.pool, "_broken", False):
-            self.stop()
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        """Shut the pool down once its runs are over; kill its workers if it breaks meanwhile."""
+        pool = self.pool
+        manager = getattr(pool, "_executor_manager_thread", None)
+        workers = getattr(pool, "_processes", None) or {}  # the manager thread's own table
+        results = getattr(pool, "_result_queue", None)
+        pool.shutdown(wait=False, cancel_futures=True)
+        while manager is not None and manager.is_alive():
+            if getattr(pool, "_broken", False):
+                self._kill_workers(workers)
+            manager.join(0.2)
+        if results is not None:
+            results.close()  # as shutdown(wait=True) does
 
 
 class LocalExecutor(_OwnPool):

@@ -17,7 +17,7 @@ from dustcollide.campaign.provenance import provenance
 from dustcollide.kernel import ANALYSIS_VERSION
 from dustcollide.kernel.aggregate import aggregate_structure, cached_aggregate
 from dustcollide.kernel.collision import place_collision
-from dustcollide.kernel.files import atomic_file
+from dustcollide.kernel.files import atomic_file, remove_partial_files
 from dustcollide.kernel.fragments import fragment_labels
 from dustcollide.kernel.integrate import NumericalFailure, Simulation
 from dustcollide.kernel.observables import CollisionObservables
@@ -133,6 +133,7 @@ class RunLog:
     def __init__(self, spec: RunSpec, spec_json: str, workdir, cache_dir, threads=1):
         self.spec, self.wd = spec, Path(workdir)
         self.wd.mkdir(parents=True, exist_ok=True)
+        remove_partial_files(self.wd)  # this run's folder is its own while it runs
         if not (self.wd / "spec.json").exists():
             write_atomic(self.wd / "spec.json", spec_json)
         control = spec.run

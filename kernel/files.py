@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
+
+_PARTIAL = re.compile(r"\..+-[a-z0-9_]{8}")  # atomic_file's temporary names (mkstemp's suffix)
 
 
 @contextlib.contextmanager
@@ -25,3 +28,11 @@ def atomic_file(path, mode: str = "wb"):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def remove_partial_files(folder) -> None:
+    """Delete the temporary files that writes cut short by a kill left in folder. Only where no
+    other process writes into folder meanwhile (a run's own folder while it runs)."""
+    for entry in os.scandir(folder):
+        if entry.is_file() and _PARTIAL.fullmatch(entry.name):
+            os.unlink(entry.path)

@@ -124,12 +124,12 @@ def test_kill_then_resume(backend, reference):
     assert wait_for(db, "SELECT COUNT(*) FROM runs WHERE status = 'done'", time.time() + 120)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    left = fetch(db, "SELECT COUNT(*) FROM runs WHERE status <> 'done'")[0][0]
-    assert fetch(db, "SELECT COUNT(*) FROM runs WHERE status = 'running'")[0][0] > 0
+    # the kill came mid-campaign (a run running, or, between one run's ingest and the next
+    # claim, only pending ones)
+    assert fetch(db, "SELECT COUNT(*) FROM runs WHERE status <> 'done'")[0][0] > 0
     cli("resume", db=db, cwd=d)
     assert outcomes(db) == reference[1]
     assert fetch(db, "SELECT COUNT(*), COUNT(DISTINCT run_id) FROM outcomes") == [(4, 4)]
-    assert left > 0  # the kill came mid-campaign
 
 
 def test_two_drivers_share_the_runs(backend, reference):

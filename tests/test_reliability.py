@@ -150,10 +150,12 @@ def test_a_killed_worker_fails_its_pool_s_runs_and_the_driver_goes_on(reference,
     assert got[0] == expected[0] and got[1:] == expected[1:]
 
 
-def test_a_worker_lost_while_another_starts_leaves_no_worker_behind(tmp_path):
+@pytest.mark.parametrize("then", ["submit", "close"])
+def test_a_worker_lost_while_another_starts_leaves_no_worker_behind(tmp_path, then):
     """A pool that breaks while it is starting a worker never stops that worker (it waits for
     work for ever, and shutting the pool down waited for it). Forced here: the first worker is
-    killed after the second has started and before the pool has entered it in its table."""
+    killed after the second has started and before the pool has entered it in its table. Then
+    the next run goes to a fresh pool, or the executor closes; either way no worker is left."""
     script = tmp_path / "race.py"
     script.write_text("""\
 import os, signal, sys, time
@@ -169,7 +171,10 @@ def spawn(self):
     p.start()
     for q in list(self._processes.values()):
         os.kill(q.pid, signal.SIGKILL)
-    time.sleep(1.0)  # the pool sees its first worker die and fails its runs
+    deadline = time.monotonic() + 30
+    while not self._broken and time.monotonic() < deadline:
+        time.sleep(0.05)  # the pool sees its first worker die and fails its runs
+    print("broken before the second worker is entered:", bool(self._broken), flush=True)
     self._processes[p.pid] = p
 
 start, cfp.ProcessPoolExecutor._spawn_process = cfp.ProcessPoolExecutor._spawn_process, spawn
@@ -184,17 +189,78 @@ if __name__ == "__main__":
     pids = list(ex.pool._processes)
     for f in lost:
         print(type(f.exception(timeout=30)).__name__, flush=True)
-    print("fresh pool:", ex._submit(nap, 0.1).result(timeout=60), flush=True)
+    if sys.argv[1] == "submit":
+        print("fresh pool:", ex._submit(nap, 0.1).result(timeout=60), flush=True)
     ex.close()
     left = [p for p in pids if os.path.exists(f"/proc/{p}") and
             open(f"/proc/{p}/stat").read().split(")")[1].split()[0] != "Z"]
     print("left:", left, flush=True)
 """)
-    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
-                         cwd=tmp_path)
+    res = subprocess.run([sys.executable, str(script), then], capture_output=True, text=True,
+                         timeout=120, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.splitlines() == ["BrokenProcessPool", "BrokenProcessPool", "fresh pool: 0.1",
-                                       "left: []"], res.stdout + res.stderr
+    assert res.stdout.splitlines() == [
+        "broken before the second worker is entered: True", "BrokenProcessPool", "BrokenProcessPool",
+        *(["fresh pool: 0.1"] if then == "submit" else []), "left: []"], res.stdout + res.stderr
+
+
+def test_a_worker_whose_driver_died_while_it_started_ends(tmp_path):
+    """A driver killed before its new worker has asked to be killed with it (the worker's first
+    fraction of a second): the worker must end by itself, not take a run and wait for ever."""
+    script = tmp_path / "orphan.py"
+    script.write_text("""\
+import os, signal, time
+from dustcollide.campaign.executors import LocalExecutor
+
+def nap(s):
+    time.sleep(s)
+    return s
+
+if __name__ == "__main__":
+    ex = LocalExecutor(1, 1)
+    ex._submit(nap, 3.0)
+    print(*ex.pool._processes, flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+""")
+    out = tmp_path / "out.txt"
+    with open(out, "w") as fh:  # not a pipe: an orphan holding it would keep it open
+        rc = subprocess.run([sys.executable, str(script)], stdout=fh, stderr=subprocess.STDOUT,
+                            timeout=60).returncode
+    assert rc == -signal.SIGKILL, out.read_text()
+    (worker,) = map(int, out.read_text().split())
+
+    def alive():
+        try:
+            return open(f"/proc/{worker}/stat").read().split(")")[1].split()[0] != "Z"
+        except OSError:
+            return False
+    deadline = time.monotonic() + 30  # within the nap's 3 s it would still be running it
+    while alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive(), "the orphaned worker lives on"
+
+
+def test_a_write_cut_short_by_a_kill_leaves_no_file_once_its_run_restarts(reference, tmp_path):
+    """A worker killed inside an atomic write leaves its temporary file (".<name>-" and
+    mkstemp's 8 characters); the run's next start removes those, and nothing else."""
+    ref_dir, expected = reference
+    d = fresh(tmp_path, "partial", ref_dir)
+    db = d / "dustcollide.sqlite"
+    cli("plan", d / "mini.yaml", db=db)
+    con = sqlite3.connect(db)
+    folders = [Path(w) for (w,) in con.execute("SELECT workdir FROM runs")]
+    con.close()
+    partial = [".outcome.json-k2x_9a0q", ".checkpoint.npz-0abcdefg", ".progress.json-zz_zz_zz"]
+    kept = [".outcome.json-short", "notes-abcdefgh"]
+    for wd in folders:
+        wd.mkdir(parents=True, exist_ok=True)
+        for name in partial + kept:
+            (wd / name).write_text("cut short")
+    cli("resume", db=db)
+    assert outcomes(db)[0] == expected[0]
+    for wd in folders:
+        names = {f.name for f in wd.iterdir()}
+        assert not names & set(partial) and set(kept) <= names, names
 
 
 def test_numerical_failure_marks_the_run_failed_and_others_go_on(reference, tmp_path):
