@@ -17,6 +17,7 @@ import shlex
 import signal
 import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -81,22 +82,27 @@ class _OwnPool:
 
     def stop(self):
         """Kill the workers now (Ctrl-C; a broken pool): their runs keep their checkpoints."""
-        self._kill_workers(getattr(self.pool, "_processes", None) or {})
+        workers = getattr(self.pool, "_processes", None) or {}  # the manager thread's own table
+        self._kill_workers(workers)
         self.pool.shutdown(wait=False, cancel_futures=True)
+        self._kill_workers(workers)  # one the manager was starting meanwhile (GPU: one per batch)
 
     def close(self):
-        """Shut the pool down once its runs are over; kill its workers if it breaks meanwhile."""
+        """Shut the pool down once its runs are over, as shutdown(wait=True) does, but from a
+        thread of its own, so as to kill the workers if the pool breaks meanwhile."""
         pool = self.pool
-        manager = getattr(pool, "_executor_manager_thread", None)
-        workers = getattr(pool, "_processes", None) or {}  # the manager thread's own table
-        results = getattr(pool, "_result_queue", None)
-        pool.shutdown(wait=False, cancel_futures=True)
-        while manager is not None and manager.is_alive():
-            if getattr(pool, "_broken", False):
-                self._kill_workers(workers)
-            manager.join(0.2)
-        if results is not None:
-            results.close()  # as shutdown(wait=True) does
+        workers = getattr(pool, "_processes", None) or {}
+        closing = threading.Thread(target=pool.shutdown, kwargs={"wait": True, "cancel_futures": True},
+                                   daemon=True)
+        closing.start()
+        try:
+            while closing.is_alive():
+                if getattr(pool, "_broken", False):
+                    self._kill_workers(workers)
+                closing.join(0.2)
+        except BaseException:  # Ctrl-C while waiting: the workers ignore it, so they go now
+            self._kill_workers(workers)
+            raise
 
 
 class LocalExecutor(_OwnPool):

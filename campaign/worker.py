@@ -48,6 +48,7 @@ def read_outcome(path: Path) -> RunOutcome:
 
 
 PROGRESS = "progress.json"
+RUN_FILES = ("spec.json", PROGRESS, "timeseries.json", "checkpoint.npz", "outcome.json", "final.npz")
 
 
 def write_progress(wd: Path, phase: str, step: int, total: int, sim_time: float, started: float,
@@ -133,7 +134,7 @@ class RunLog:
     def __init__(self, spec: RunSpec, spec_json: str, workdir, cache_dir, threads=1):
         self.spec, self.wd = spec, Path(workdir)
         self.wd.mkdir(parents=True, exist_ok=True)
-        remove_partial_files(self.wd)  # this run's folder is its own while it runs
+        remove_partial_files(self.wd, RUN_FILES)  # this run's folder is its own while it runs
         if not (self.wd / "spec.json").exists():
             write_atomic(self.wd / "spec.json", spec_json)
         control = spec.run

@@ -9,8 +9,6 @@ import os
 import re
 import tempfile
 
-_PARTIAL = re.compile(r"\..+-[a-z0-9_]{8}")  # atomic_file's temporary names (mkstemp's suffix)
-
 
 @contextlib.contextmanager
 def atomic_file(path, mode: str = "wb"):
@@ -30,9 +28,12 @@ def atomic_file(path, mode: str = "wb"):
         raise
 
 
-def remove_partial_files(folder) -> None:
-    """Delete the temporary files that writes cut short by a kill left in folder. Only where no
-    other process writes into folder meanwhile (a run's own folder while it runs)."""
+def remove_partial_files(folder, names) -> None:
+    """Delete the temporary files that atomic_file's writes of these names, cut short by a kill,
+    left in folder (".<name>-" and mkstemp's 8 characters). Only where no other process writes
+    them meanwhile (a run's own folder while it runs)."""
     for entry in os.scandir(folder):
-        if entry.is_file() and _PARTIAL.fullmatch(entry.name):
+        name, _, suffix = entry.name[1:].rpartition("-")
+        if (entry.name.startswith(".") and name in names and re.fullmatch(r"[a-z0-9_]{8}", suffix)
+                and entry.is_file()):
             os.unlink(entry.path)

@@ -150,6 +150,9 @@ def test_a_killed_worker_fails_its_pool_s_runs_and_the_driver_goes_on(reference,
     assert got[0] == expected[0] and got[1:] == expected[1:]
 
 
+@pytest.mark.skipif(not (3, 11, 6) <= sys.version_info[:3] < (3, 12), reason=(
+    "the state arises on CPython 3.11.6 to 3.11.x alone: elsewhere the pool's manager cannot "
+    "mark it broken while a submit is starting a worker"))
 @pytest.mark.parametrize("then", ["submit", "close"])
 def test_a_worker_lost_while_another_starts_leaves_no_worker_behind(tmp_path, then):
     """A pool that breaks while it is starting a worker never stops that worker (it waits for
@@ -204,6 +207,31 @@ if __name__ == "__main__":
         *(["fresh pool: 0.1"] if then == "submit" else []), "left: []"], res.stdout + res.stderr
 
 
+def test_closing_a_pool_as_its_last_run_returns_is_clean(tmp_path):
+    """The GPU's pool (a fresh worker per batch) closed while its batch is still returning: the
+    pool's manager starts the next worker then, and must find its table still there."""
+    script = tmp_path / "close.py"
+    script.write_text("""\
+import time
+from dustcollide.campaign.executors import CudaExecutor
+
+def nap(s):
+    time.sleep(s)
+    return s
+
+if __name__ == "__main__":
+    for i in range(4):
+        ex = CudaExecutor(batch=1)
+        f = ex._submit(nap, 0.3)
+        time.sleep(0.29)
+        ex.close()
+        print(f.result(), flush=True)
+""")
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.split() == ["0.3"] * 4, res.stdout + res.stderr
+    assert "Traceback" not in res.stderr, res.stderr
+
+
 def test_a_worker_whose_driver_died_while_it_started_ends(tmp_path):
     """A driver killed before its new worker has asked to be killed with it (the worker's first
     fraction of a second): the worker must end by itself, not take a run and wait for ever."""
@@ -242,7 +270,8 @@ if __name__ == "__main__":
 
 def test_a_write_cut_short_by_a_kill_leaves_no_file_once_its_run_restarts(reference, tmp_path):
     """A worker killed inside an atomic write leaves its temporary file (".<name>-" and
-    mkstemp's 8 characters); the run's next start removes those, and nothing else."""
+    mkstemp's 8 characters); the run's next start removes those of its own files, and nothing
+    else."""
     ref_dir, expected = reference
     d = fresh(tmp_path, "partial", ref_dir)
     db = d / "dustcollide.sqlite"
@@ -251,7 +280,7 @@ def test_a_write_cut_short_by_a_kill_leaves_no_file_once_its_run_restarts(refere
     folders = [Path(w) for (w,) in con.execute("SELECT workdir FROM runs")]
     con.close()
     partial = [".outcome.json-k2x_9a0q", ".checkpoint.npz-0abcdefg", ".progress.json-zz_zz_zz"]
-    kept = [".outcome.json-short", "notes-abcdefgh"]
+    kept = [".outcome.json-short", "outcome.json-abcdefgh", ".notes-abcdefgh"]
     for wd in folders:
         wd.mkdir(parents=True, exist_ok=True)
         for name in partial + kept:
