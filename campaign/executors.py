@@ -76,32 +76,31 @@ class _OwnPool:
             self.pool = _spawn_pool(workers, **options)
             return self.pool.submit(fn, *args)
 
-    def _kill_workers(self, workers) -> None:
-        for p in list(workers.values()):
-            p.kill()
-
     def stop(self):
-        """Kill the workers now (Ctrl-C; a broken pool): their runs keep their checkpoints."""
-        workers = getattr(self.pool, "_processes", None) or {}  # the manager thread's own table
-        self._kill_workers(workers)
-        self.pool.shutdown(wait=False, cancel_futures=True)
-        self._kill_workers(workers)  # one the manager was starting meanwhile (GPU: one per batch)
+        """Kill the workers now (Ctrl-C): their runs keep their checkpoints."""
+        self.close(kill=True)
 
-    def close(self):
+    def close(self, kill: bool = False):
         """Shut the pool down once its runs are over, as shutdown(wait=True) does, but from a
-        thread of its own, so as to kill the workers if the pool breaks meanwhile."""
+        thread of its own, so as to kill the workers if the pool breaks meanwhile (or at once,
+        with kill). The manager thread's own table of workers is read at each look, since the
+        GPU's pool starts a fresh worker per batch."""
         pool = self.pool
-        workers = getattr(pool, "_processes", None) or {}
+        workers = getattr(pool, "_processes", None)
+
+        def kill_workers():
+            for p in list((workers if workers is not None else {}).values()):
+                p.kill()
         closing = threading.Thread(target=pool.shutdown, kwargs={"wait": True, "cancel_futures": True},
                                    daemon=True)
-        closing.start()
         try:
+            closing.start()
             while closing.is_alive():
-                if getattr(pool, "_broken", False):
-                    self._kill_workers(workers)
+                if kill or getattr(pool, "_broken", False):
+                    kill_workers()
                 closing.join(0.2)
         except BaseException:  # Ctrl-C while waiting: the workers ignore it, so they go now
-            self._kill_workers(workers)
+            kill_workers()
             raise
 
 

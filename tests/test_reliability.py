@@ -151,8 +151,8 @@ def test_a_killed_worker_fails_its_pool_s_runs_and_the_driver_goes_on(reference,
 
 
 @pytest.mark.skipif(not (3, 11, 6) <= sys.version_info[:3] < (3, 12), reason=(
-    "the state arises on CPython 3.11.6 to 3.11.x alone: elsewhere the pool's manager cannot "
-    "mark it broken while a submit is starting a worker"))
+    "the state can be forced on CPython 3.11.6 to 3.11.x alone: elsewhere the pool's manager "
+    "needs the lock that submit holds before it marks the pool broken"))
 @pytest.mark.parametrize("then", ["submit", "close"])
 def test_a_worker_lost_while_another_starts_leaves_no_worker_behind(tmp_path, then):
     """A pool that breaks while it is starting a worker never stops that worker (it waits for
@@ -207,6 +207,7 @@ if __name__ == "__main__":
         *(["fresh pool: 0.1"] if then == "submit" else []), "left: []"], res.stdout + res.stderr
 
 
+@pytest.mark.skipif(sys.version_info < (3, 11), reason="max_tasks_per_child (the GPU's pool) needs Python 3.11")
 def test_closing_a_pool_as_its_last_run_returns_is_clean(tmp_path):
     """The GPU's pool (a fresh worker per batch) closed while its batch is still returning: the
     pool's manager starts the next worker then, and must find its table still there."""
