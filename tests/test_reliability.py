@@ -27,6 +27,19 @@ run: {duration: 0.6e-6, checkpoint_interval: 0.1e-6, output_interval: 0.05e-6}
 """
 
 
+# the head of the pool scripts below: a script of their own, whose nap the spawned workers import
+POOL_SCRIPT = """\
+import os, signal, sys, time
+import concurrent.futures.process as cfp
+from dustcollide.campaign.executors import CudaExecutor, LocalExecutor
+
+def nap(s):
+    time.sleep(s)
+    return s
+
+"""
+
+
 def cli(*args, db, check=True, timeout=300):
     res = subprocess.run([*CLI, *map(str, args), "--db", str(db)], capture_output=True, text=True,
                          cwd=db.parent, timeout=timeout)
@@ -160,11 +173,7 @@ def test_a_worker_lost_while_another_starts_leaves_no_worker_behind(tmp_path, th
     killed after the second has started and before the pool has entered it in its table. Then
     the next run goes to a fresh pool, or the executor closes; either way no worker is left."""
     script = tmp_path / "race.py"
-    script.write_text("""\
-import os, signal, sys, time
-import concurrent.futures.process as cfp
-from dustcollide.campaign.executors import LocalExecutor
-
+    script.write_text(POOL_SCRIPT + """\
 def spawn(self):
     if not self._processes:
         return start(self)
@@ -181,10 +190,6 @@ def spawn(self):
     self._processes[p.pid] = p
 
 start, cfp.ProcessPoolExecutor._spawn_process = cfp.ProcessPoolExecutor._spawn_process, spawn
-
-def nap(s):
-    time.sleep(s)
-    return s
 
 if __name__ == "__main__":
     ex = LocalExecutor(2, 1)
@@ -212,14 +217,7 @@ def test_closing_a_pool_as_its_last_run_returns_is_clean(tmp_path):
     """The GPU's pool (a fresh worker per batch) closed while its batch is still returning: the
     pool's manager starts the next worker then, and must find its table still there."""
     script = tmp_path / "close.py"
-    script.write_text("""\
-import time
-from dustcollide.campaign.executors import CudaExecutor
-
-def nap(s):
-    time.sleep(s)
-    return s
-
+    script.write_text(POOL_SCRIPT + """\
 if __name__ == "__main__":
     for i in range(4):
         ex = CudaExecutor(batch=1)
@@ -237,14 +235,7 @@ def test_a_worker_whose_driver_died_while_it_started_ends(tmp_path):
     """A driver killed before its new worker has asked to be killed with it (the worker's first
     fraction of a second): the worker must end by itself, not take a run and wait for ever."""
     script = tmp_path / "orphan.py"
-    script.write_text("""\
-import os, signal, time
-from dustcollide.campaign.executors import LocalExecutor
-
-def nap(s):
-    time.sleep(s)
-    return s
-
+    script.write_text(POOL_SCRIPT + """\
 if __name__ == "__main__":
     ex = LocalExecutor(1, 1)
     ex._submit(nap, 3.0)
