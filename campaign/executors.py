@@ -87,9 +87,11 @@ class _OwnPool:
         GPU's pool starts a fresh worker per batch."""
         pool = self.pool
         workers = getattr(pool, "_processes", None)
+        if workers is None:  # shut down already (not `or {}`: an empty table fills up again)
+            workers = {}
 
         def kill_workers():
-            for p in list((workers if workers is not None else {}).values()):
+            for p in list(workers.values()):
                 p.kill()
         closing = threading.Thread(target=pool.shutdown, kwargs={"wait": True, "cancel_futures": True},
                                    daemon=True)
