@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import Optional
 
 from dustcollide.campaign.errors import UserError
+from dustcollide.campaign.runfolder import (AGGREGATES, campaign_specs, keep_campaign_spec, run_folder,
+                                            run_specs)
 
 
 class Executor(str, Enum):
@@ -67,21 +69,6 @@ def expanded(spec_path, spec, searched=None):
         raise UserError(f"{spec_path}: {exc}") from None
 
 
-def keep_spec(root: Path, spec) -> None:
-    """The campaign's spec beside its run folders, so a lost database can be rebuilt from them."""
-    from dustcollide.campaign.worker import write_atomic
-    folder = root / spec.name
-    path = folder / "campaign.json"
-    text = spec.model_dump_json(indent=1)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        if not path.exists() or path.read_text() != text:
-            write_atomic(path, text)
-    except OSError as exc:
-        raise UserError(f"{folder}: cannot write the run folders ({exc.strerror or exc}); "
-                        f"expected a writable --workdir") from None
-
-
 def register_spec(spec_path, db: str, workdir: Optional[Path], rename: Optional[str] = None,
                   retry_limit: int = 3, advice: Optional[str] = None, notice=None,
                   command: str = "plan"):
@@ -91,13 +78,14 @@ def register_spec(spec_path, db: str, workdir: Optional[Path], rename: Optional[
     from sqlalchemy.orm import Session
     from dustcollide.campaign.db import (AS_ADVICE, Outcome, Run, await_write_lock, check_location,
                                          open_database, register)
-    from dustcollide.campaign.plan import load_spec, search_states, searched_velocities
+    from dustcollide.campaign.plan import load_spec
+    from dustcollide.campaign.stored import search_states, searched_velocities
     notice = notice or (lambda text: warnings.warn(text, stacklevel=3))
     spec = load_spec(spec_path, rename)
     expanded(spec_path, spec)  # a sweep that repeats runs is refused before a database is made
     root = workroot(db, workdir)
     check_location(db)  # the database first, as it was always checked first
-    keep_spec(root, spec)  # then an unwritable --workdir, before anything is stored
+    keep_campaign_spec(root, spec)  # then an unwritable --workdir, before anything is stored
     engine = open_database(db)
     await_write_lock(engine, notice, command)
     runs = expanded(spec_path, spec, searched_velocities(search_states(engine, spec, retry_limit)))
@@ -124,7 +112,8 @@ def plan_campaign(spec, db: Optional[str] = None, workdir=None, name: Optional[s
 
     >>> plan = dustcollide.plan_campaign("campaigns/smoke.yaml", db="study.sqlite")
     """
-    from dustcollide.campaign.plan import cost_rates, group_key
+    from dustcollide.campaign.plan import group_key
+    from dustcollide.campaign.stored import cost_rates
     from dustcollide.schemas.campaign import SearchVelocities
     db = database(db)
     cs, runs, engine, added, status = register_spec(spec, db, workdir, name, notice=notice)
@@ -218,14 +207,10 @@ def check_device_options(device, batch, executor, threads, gpus_per_job=None) ->
 def check_folders(rows, retry_limit) -> None:
     """Pre-flight over the run folders of the runs about to execute; reads only."""
     from dustcollide.campaign.db import to_run
-    run_files = ("outcome.json", "checkpoint.npz", "timeseries.json")  # what a run resumes from
-    todo = [w for status, attempts, w in rows  # a running run is reclaimed if its worker died
-            if w and (to_run(status, attempts, retry_limit) or status == "running")
-            and any(os.path.exists(os.path.join(w, f)) for f in run_files)]
-    if todo:  # campaign.worker imports the kernel: only when there is a run file to check
-        from dustcollide.campaign.worker import check_run_folder
-        for folder in todo:
-            check_run_folder(folder)
+    from dustcollide.campaign.runfolder import RunFolder
+    for status, attempts, w in rows:  # a running run is reclaimed if its worker died
+        if w and (to_run(status, attempts, retry_limit) or status == "running"):
+            RunFolder(w).check()
 
 
 def preflight_run(spec_path, db: str, workdir: Optional[Path], retry_limit: int,
@@ -248,8 +233,9 @@ def preflight_run(spec_path, db: str, workdir: Optional[Path], retry_limit: int,
                     .where(Run.key.in_([r.key for r in runs]))).all()}
         finally:
             engine.dispose()
-    root = workroot(db, workdir) / spec.name
-    check_folders([known.get(r.key, ("pending", 0, str(root / r.key[:16]))) for r in runs], retry_limit)
+    root = workroot(db, workdir)
+    check_folders([known.get(r.key, ("pending", 0, str(run_folder(root, spec.name, r.key)))) for r in runs],
+                  retry_limit)
 
 
 def rebuild(db: str, workdir: Optional[Path]) -> int:
@@ -259,7 +245,7 @@ def rebuild(db: str, workdir: Optional[Path]) -> int:
     from dustcollide.campaign.plan import expand
     from dustcollide.schemas.campaign import CampaignSpec
     root = workroot(db, workdir)
-    found = sorted(root.glob("*/campaign.json"))
+    found = campaign_specs(root)
     if not found:
         raise UserError(f"{root}: no campaign.json under the work folder; nothing to rebuild from "
                         f"(pass --workdir where the run folders are)")
@@ -286,12 +272,12 @@ def find_run_folders(engine, root: Path, names) -> None:
     from dustcollide.schemas.campaign import RunSpec
     with Session(engine) as s, s.begin():
         for name in names:
-            for spec_file in sorted((root / name).glob("*/spec.json")):
+            for spec_file in run_specs(root, name):
                 try:
                     key = RunSpec.model_validate_json(spec_file.read_text()).key
                 except (ValueError, OSError):
                     continue
-                if spec_file.parent.name != key[:16]:
+                if spec_file.parent != run_folder(root, name, key):
                     s.execute(update(Run).where(Run.key == key).values(workdir=str(spec_file.parent)))
 
 
@@ -300,7 +286,8 @@ def next_rounds(engine, db, workdir, names, retry_limit: int = 3) -> int:
     from sqlalchemy import select
     from sqlalchemy.orm import Session
     from dustcollide.campaign.db import Campaign, register
-    from dustcollide.campaign.plan import expand, search_states, searched_velocities
+    from dustcollide.campaign.plan import expand
+    from dustcollide.campaign.stored import search_states, searched_velocities
     from dustcollide.schemas.campaign import CampaignSpec, SearchVelocities
     with Session(engine) as s:
         q = select(Campaign.spec_json)
@@ -326,7 +313,7 @@ def execute_rounds(engine, db, workdir, names, executor, workers, retry_limit, o
     while True:
         opts = dict(options or {})
         gpu = {k: opts.pop(k) for k in ("device", "batch") if k in opts}
-        counts = execute(engine, workroot(db, workdir) / "aggregates", names, Executor(executor).value,
+        counts = execute(engine, workroot(db, workdir) / AGGREGATES, names, Executor(executor).value,
                          workers, retry_limit, progress or Quiet(), opts, threads, **gpu)
         for k, v in counts.items():
             total[k] = total.get(k, 0) + v
@@ -370,15 +357,54 @@ def run_campaign(spec, db: Optional[str] = None, workers: int = 1, threads: int 
     >>> dustcollide.run_campaign("campaigns/smoke.yaml", db="study.sqlite", workers=2)
     """
     db = database(db)
-    options, threads = check_executor_options(executor, workers, threads, **slurm)
-    options = {**(options or {}), **check_device_options(device, batch, executor, threads,
-                                                          gpus_per_job)}
+    options, threads = _execution_options(executor, workers, threads, device, batch, gpus_per_job, slurm)
     preflight_run(spec, db, workdir, retry_limit, name)
     cs, _, engine, _, _ = register_spec(spec, db, workdir, name, retry_limit=retry_limit,
                                         notice=notice, command="run")
     counts = execute_rounds(engine, db, workdir, [cs.name], executor, workers, retry_limit,
                             options, threads, progress)
     return outcome_document(engine, counts, [cs.name])
+
+
+def resume_campaigns(db: Optional[str] = None, campaign: Optional[str] = None, workdir=None,
+                     rebuild_first: bool = False, workers: int = 1, threads: int = 1,
+                     retry_limit: int = 3, executor: str = "local", device: str = "cpu",
+                     batch: Optional[int] = None, progress=None, gpus_per_job: Optional[int] = None,
+                     **slurm) -> dict:
+    """Finish the interrupted, pending and failed runs of every stored campaign (or of one,
+    `campaign`) from their checkpoints, velocity search rounds included, as `dustcollide resume`
+    does; rebuild_first recreates a lost database from the run folders first. The other
+    arguments and the document returned are run_campaign's."""
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+    from dustcollide.campaign.db import Campaign, Run, open_database
+    db = database(db)
+    options, threads = _execution_options(executor, workers, threads, device, batch, gpus_per_job, slurm)
+    if rebuild_first:
+        rebuild(db, workdir)
+    engine = open_database(db, create=False)
+    with Session(engine) as s:
+        if campaign is not None:
+            names = list(s.scalars(select(Campaign.name)))
+            if campaign not in names:
+                raise UserError(f"--campaign {campaign!r}: unknown campaign; the database holds "
+                                f"{', '.join(names) or 'none'}")
+        q = select(Run.status, Run.attempts, Run.workdir).join(Campaign)
+        if campaign is not None:
+            q = q.where(Campaign.name == campaign)
+        rows = s.execute(q).all()
+    check_folders(rows, retry_limit)
+    names = [campaign] if campaign else None
+    next_rounds(engine, db, workdir, names, retry_limit)  # killed between rounds: plan the next
+    counts = execute_rounds(engine, db, workdir, names, executor, workers, retry_limit, options,
+                            threads, progress)
+    return outcome_document(engine, counts, names)
+
+
+def _execution_options(executor, workers, threads, device, batch, gpus_per_job, slurm):
+    """(the executor's options, the runs' threads), every option checked before anything is stored."""
+    options, threads = check_executor_options(executor, workers, threads, **slurm)
+    return {**(options or {}), **check_device_options(device, batch, executor, threads, gpus_per_job)}, threads
 
 
 # ---------------------------------------------------------------------------------- physics

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import contextlib
+import functools
+import inspect
 import os
 import re
 import signal
@@ -65,9 +67,6 @@ def _plan(spec_path: Path, db: str, workdir: Optional[Path], rename: Optional[st
 
 
 from sqlalchemy.orm import Session  # noqa: E402  (used by the helpers below)
-
-
-_rebuild = api.rebuild
 
 
 @app.command()
@@ -172,26 +171,44 @@ class _Progress:
             self.bar = None
 
 
-class Cluster:
-    """Options of `run` and `resume` for the Slurm executor (see docs/cluster.md)."""
-    partition = typer.Option(None, "--partition", help="Slurm partition")
-    account = typer.Option(None, "--account", help="Slurm account")
-    time = typer.Option("60", "--time", help="Slurm time limit per run (minutes, H:MM:SS, D-HH:MM:SS); runs longer are requeued from their checkpoint")
-    cpus = typer.Option(1, "--cpus-per-run", min=1, help="CPUs per Slurm run (its numba threads)")
-    mem = typer.Option(None, "--mem-gb", help="memory per Slurm run [GB]")
-    parallelism = typer.Option(None, "--array-parallelism", min=1, help="at most this many runs at once")
-    sbatch = typer.Option(None, "--sbatch-arg", help="extra sbatch flag, long form --name=value (repeatable)")
-    wait = typer.Option(True, "--wait/--no-wait", help="wait for the Slurm jobs, or return once submitted")
-    gpus = typer.Option(None, "--gpus-per-job", min=0, max=1, help="with --device cuda: GPUs per Slurm job (one batch each, on one GPU; 0 for the CUDA simulator) [default: 1]")
+# How the runs of `run` and `resume` are executed: declared once, given to each command as one
+# dict of api.run_campaign's keywords (see execution_options); the Slurm ones: docs/cluster.md.
+EXECUTION = {
+    "workers": (int, typer.Option(1, "--workers", min=1, help="worker processes (local executor)")),
+    "executor": (Executor, typer.Option(Executor.local, "--executor")),
+    "threads": (int, typer.Option(1, "--threads", min=1, help="numba threads per run (local executor); workers × threads must not exceed the cores")),
+    "retry_limit": (int, typer.Option(3, "--retry-limit", min=1, help="attempts per failed run")),
+    "device": (Device, typer.Option(Device.cpu, "--device", help="cpu, or cuda: runs in batches on this machine's GPU")),
+    "batch": (Optional[int], typer.Option(None, "--batch", min=1, help="with --device cuda: runs per batch [default: as many as fit the GPU's memory, at most 72]")),
+    "partition": (Optional[str], typer.Option(None, "--partition", help="Slurm partition")),
+    "account": (Optional[str], typer.Option(None, "--account", help="Slurm account")),
+    "time": (str, typer.Option("60", "--time", help="Slurm time limit per run (minutes, H:MM:SS, D-HH:MM:SS); runs longer are requeued from their checkpoint")),
+    "cpus": (int, typer.Option(1, "--cpus-per-run", min=1, help="CPUs per Slurm run (its numba threads)")),
+    "mem": (Optional[float], typer.Option(None, "--mem-gb", help="memory per Slurm run [GB]")),
+    "parallelism": (Optional[int], typer.Option(None, "--array-parallelism", min=1, help="at most this many runs at once")),
+    "sbatch": (Optional[List[str]], typer.Option(None, "--sbatch-arg", help="extra sbatch flag, long form --name=value (repeatable)")),
+    "wait": (bool, typer.Option(True, "--wait/--no-wait", help="wait for the Slurm jobs, or return once submitted")),
+    "gpus_per_job": (Optional[int], typer.Option(None, "--gpus-per-job", min=0, max=1, help="with --device cuda: GPUs per Slurm job (one batch each, on one GPU; 0 for the CUDA simulator) [default: 1]")),
+}
 
 
-ThreadsOpt = typer.Option(1, "--threads", min=1, help="numba threads per run (local executor); workers × threads must not exceed the cores")
-DeviceOpt = typer.Option(Device.cpu, "--device", help="cpu, or cuda: runs in batches on this machine's GPU")
-BatchOpt = typer.Option(None, "--batch", min=1, help="with --device cuda: runs per batch [default: as many as fit the GPU's memory, at most 72]")
+def execution_options(command):
+    """The command gains the EXECUTION options, and receives them as `execution` (a dict)."""
+    sig = inspect.signature(command)
+    own = [p for name, p in sig.parameters.items() if name != "execution"]
+    added = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=kind)
+             for name, (kind, option) in EXECUTION.items()]
+
+    @functools.wraps(command)
+    def with_execution(**kwargs):
+        execution = {name: kwargs.pop(name) for name in EXECUTION}
+        return command(**kwargs, execution=execution)
+
+    with_execution.__signature__ = sig.replace(parameters=own + added)
+    return with_execution
 
 
 _device = api.check_device_options
-_options = api.check_executor_options
 
 
 @contextlib.contextmanager
@@ -211,24 +228,12 @@ def _progress_bar(as_json: bool, executor):
         progress.stop()
 
 
-def _execute_rounds(engine, db, workdir, names, executor, workers, as_json, retry_limit, options,
-                    threads) -> dict:
-    """api.execute_rounds with a progress bar."""
-    with _progress_bar(as_json, executor) as progress:
-        return api.execute_rounds(engine, db, workdir, names, executor, workers, retry_limit,
-                                  options, threads, progress)
-
-
 _failed_runs = api.failed_runs
 
 
 def _failed_lines(failed) -> list[str]:
     return [f"  failed {f['key'][:12]} {f['geometry']} v={f['velocity']:g} replica={f['replica']} "
             f"(attempt {f['attempts']}): {f['error'] or 'no reason recorded'}" for f in failed]
-
-
-def _finish(engine, counts, as_json, campaigns=None):
-    _report_outcome(api.outcome_document(engine, counts, campaigns), as_json)
 
 
 def _report_outcome(data, as_json):
@@ -241,74 +246,28 @@ def _report_outcome(data, as_json):
         raise typer.Exit(1)
 
 
-_check_folders = api.check_folders
-
-
 @app.command()
+@execution_options
 def run(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optional[str] = DbOpt,
-        workers: int = typer.Option(1, "--workers", min=1, help="worker processes"),
-        executor: Executor = typer.Option(Executor.local, "--executor"),
-        threads: int = ThreadsOpt, workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt,
-        retry_limit: int = typer.Option(3, "--retry-limit", min=1, help="attempts per failed run"),
-        rename: Optional[str] = AsOpt, device: Device = DeviceOpt, batch: Optional[int] = BatchOpt,
-        partition: Optional[str] = Cluster.partition, account: Optional[str] = Cluster.account,
-        time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
-        mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
-        sbatch_arg: Optional[List[str]] = Cluster.sbatch, wait: bool = Cluster.wait,
-        gpus_per_job: Optional[int] = Cluster.gpus):
+        workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt, rename: Optional[str] = AsOpt,
+        *, execution: dict):
     """Plan if needed, then run every run not yet done (done runs are skipped)."""
-    with _progress_bar(as_json, executor) as progress:
-        data = api.run_campaign(spec, _db(db), workers, threads, workdir, retry_limit, rename,
-                                executor, device, batch, progress, partition=partition,
-                                account=account, time=time, cpus=cpus_per_run, mem=mem_gb,
-                                parallelism=array_parallelism, sbatch=sbatch_arg, wait=wait,
-                                gpus_per_job=gpus_per_job, notice=lambda t: typer.echo(t, err=True))
+    with _progress_bar(as_json, execution["executor"]) as progress:
+        data = api.run_campaign(spec, _db(db), workdir=workdir, name=rename, progress=progress,
+                                notice=lambda t: typer.echo(t, err=True), **execution)
     _report_outcome(data, as_json)
 
 
-_next_rounds = api.next_rounds
-
-
 @app.command()
-def resume(db: Optional[str] = DbOpt, workers: int = typer.Option(1, "--workers", min=1),
-           executor: Executor = typer.Option(Executor.local, "--executor"),
-           campaign: Optional[str] = typer.Option(None, "--campaign"),
-           retry_limit: int = typer.Option(3, "--retry-limit", min=1, help="attempts per failed run"),
-           threads: int = ThreadsOpt, workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt,
-           device: Device = DeviceOpt, batch: Optional[int] = BatchOpt,
-           partition: Optional[str] = Cluster.partition, account: Optional[str] = Cluster.account,
-           time: str = Cluster.time, cpus_per_run: int = Cluster.cpus,
-           mem_gb: Optional[float] = Cluster.mem, array_parallelism: Optional[int] = Cluster.parallelism,
-           sbatch_arg: Optional[List[str]] = Cluster.sbatch, wait: bool = Cluster.wait,
-           gpus_per_job: Optional[int] = Cluster.gpus,
-           rebuild: bool = typer.Option(False, "--rebuild", help="recreate a lost database from the run folders (their campaign.json, checkpoints and outcomes) first")):
+@execution_options
+def resume(db: Optional[str] = DbOpt, campaign: Optional[str] = typer.Option(None, "--campaign", help="only this campaign [default: all]"),
+           workdir: Optional[Path] = WorkOpt, as_json: bool = JsonOpt,
+           rebuild: bool = typer.Option(False, "--rebuild", help="recreate a lost database from the run folders (their campaign.json, checkpoints and outcomes) first"),
+           *, execution: dict):
     """Finish interrupted, pending and failed runs from their checkpoints."""
-    options, threads = _options(executor, workers, threads, partition, account, time, cpus_per_run,
-                                mem_gb, array_parallelism, sbatch_arg, wait)
-    options = {**(options or {}), **_device(device, batch, executor, threads, gpus_per_job)}
-    from dustcollide.campaign.db import Campaign, Run, open_database
-    from sqlalchemy import select
-    from sqlalchemy.orm import Session
-    db = _db(db)
-    if rebuild:
-        _rebuild(db, workdir)
-    engine = open_database(db, create=False)
-    with Session(engine) as s:
-        if campaign is not None:
-            names = list(s.scalars(select(Campaign.name)))
-            if campaign not in names:
-                raise UserError(f"--campaign {campaign!r}: unknown campaign; the database holds "
-                                f"{', '.join(names) or 'none'}")
-        q = select(Run.status, Run.attempts, Run.workdir).join(Campaign)
-        if campaign is not None:
-            q = q.where(Campaign.name == campaign)
-        rows = s.execute(q).all()
-    _check_folders(rows, retry_limit)
-    names = [campaign] if campaign else None
-    _next_rounds(engine, db, workdir, names, retry_limit)  # killed between rounds: plan the next
-    counts = _execute_rounds(engine, db, workdir, names, executor, workers, as_json, retry_limit,
-                             options, threads)
-    _finish(engine, counts, as_json, names)
+    with _progress_bar(as_json, execution["executor"]) as progress:
+        data = api.resume_campaigns(_db(db), campaign, workdir, rebuild, progress=progress, **execution)
+    _report_outcome(data, as_json)
 
 
 @app.command()
@@ -320,7 +279,7 @@ def status(db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
     from dustcollide.campaign.db import STATUSES, Campaign, Run, open_for_reading, status_counts
     from dustcollide.campaign.scheduler import slurm_overview
     from dustcollide.campaign.plan import group_label
-    from dustcollide.campaign.worker import read_progress
+    from dustcollide.campaign.runfolder import RunFolder
     engine, can_write = open_for_reading(_db(db))
     # asks Slurm only when some run is held by a Slurm job; syncs only a database it may write
     live = slurm_overview(engine, sync=can_write)
@@ -331,7 +290,7 @@ def status(db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
                          .where(Run.status == "running").order_by(Run.id)).all()
     running = []
     for name, key, geometry, velocity, replica, workdir, owner in rows:
-        p = read_progress(workdir) or {}
+        p = RunFolder(workdir).read_progress() or {}
         running.append({"campaign": name, "key": key, "geometry": geometry, "velocity": velocity,
                         "replica": replica, "held_by": owner, "phase": p.get("phase"),
                         "fraction": p.get("fraction"), "step": p.get("step"),
@@ -380,7 +339,7 @@ def _search_summaries(engine) -> dict:
     import json
     from sqlalchemy import select
     from dustcollide.campaign.db import Campaign
-    from dustcollide.campaign.plan import search_states
+    from dustcollide.campaign.stored import search_states
     from dustcollide.schemas.campaign import CampaignSpec
     with Session(engine) as s:
         specs = [CampaignSpec.model_validate_json(j) for j in s.scalars(select(Campaign.spec_json))]
@@ -413,7 +372,9 @@ def reanalyse(spec: Path = typer.Argument(..., help="campaign spec (YAML) whose 
     yet done take it when they run. Safe to stop and repeat."""
     from sqlalchemy import select, update
     from dustcollide.campaign.db import Campaign, Outcome, Run, ingest, open_database
-    from dustcollide.campaign.worker import RunFailed, reanalyse_run
+    from dustcollide.campaign.errors import RunFailed
+    from dustcollide.campaign.runfolder import AGGREGATES
+    from dustcollide.campaign.worker import reanalyse_run
     from dustcollide.schemas.campaign import RunSpec
     from dustcollide.campaign.plan import load_spec
     db = _db(db)
@@ -445,7 +406,7 @@ def reanalyse(spec: Path = typer.Argument(..., help="campaign spec (YAML) whose 
         for key, spec_json, wd, _ in todo:
             new = RunSpec.model_validate_json(spec_json).model_copy(update={"analysis": cs.analysis})
             try:
-                outcome = reanalyse_run(new.model_dump_json(), wd, _workroot(db, workdir) / "aggregates")
+                outcome = reanalyse_run(new.model_dump_json(), wd, _workroot(db, workdir) / AGGREGATES)
             except RunFailed as exc:
                 failed.append({"key": key, "error": str(exc)})
                 continue
@@ -691,7 +652,7 @@ def bench(grains: int = typer.Option(20000, "--grains", min=2, help="grains per 
           duration: float = typer.Option(100e-6, "--duration",
                                          help="simulated time for --through-collision [s]"),
           segments: int = typer.Option(10, "--segments", min=1),
-          device: Device = DeviceOpt, batch: Optional[int] = typer.Option(
+          device: Device = EXECUTION["device"][1], batch: Optional[int] = typer.Option(
               None, "--batch", min=1, help="with --device cuda: copies of the collision side by side [default: 1]"),
           as_json: bool = JsonOpt):
     """Kernel throughput in grain-steps per second (sph-sph at 10 m/s), optionally against LAMMPS;

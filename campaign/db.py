@@ -17,6 +17,7 @@ from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
 from dustcollide.campaign.errors import UserError
+from dustcollide.campaign.runfolder import run_folder
 
 from dustcollide.schemas.base import sha256
 from dustcollide.schemas.versions import KERNEL_VERSION, SCHEMA_VERSION
@@ -445,7 +446,7 @@ def _register(engine: Engine, spec, runs, workroot: Path, advice: str) -> tuple[
                       n_grains_2=r.n_grains[1], filling_factor=r.filling_factors[0],
                       sweep=dict(r.sweep), grain_steps=r.grain_steps,
                       spec_json=r.model_dump_json(), spec_hash=spec.spec_hash, status="pending",
-                      attempts=0, workdir=str(workroot / spec.name / key[:16])))
+                      attempts=0, workdir=str(run_folder(workroot, spec.name, key))))
             added += 1
     return camp, added
 

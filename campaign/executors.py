@@ -1,7 +1,8 @@
 """The executors: what runs a campaign's runs, behind one interface (Executor, below).
 
 LocalExecutor: worker processes on this machine; CudaExecutor: batches on this machine's GPU;
-SlurmExecutor (campaign/slurm.py): Slurm array jobs through submitit. make_executor picks one.
+SlurmExecutor (campaign/slurm.py): Slurm array jobs through submitit. scheduler.make_executor
+picks one.
 """
 from __future__ import annotations
 
@@ -13,6 +14,9 @@ import os
 import signal
 import threading
 from pathlib import Path
+
+from dustcollide.campaign.errors import FailedInBatch, RunFailed
+from dustcollide.campaign.runfolder import RunFolder
 
 
 class Executor:
@@ -166,13 +170,12 @@ class _BatchHandle:
         self.workdir, self.batch = str(Path(workdir)), None  # as run_batch's keys
 
     def done(self):
-        return self.batch is not None and (self.batch.done() or (Path(self.workdir) / "outcome.json").exists())
+        return self.batch is not None and (self.batch.done() or RunFolder(self.workdir).finished())
 
     def result(self):
-        from dustcollide.campaign.worker import FailedInBatch, RunFailed
-        outcome = Path(self.workdir) / "outcome.json"
-        if outcome.exists():  # finished, whatever became of the batch after it
-            return str(outcome)
+        folder = RunFolder(self.workdir)
+        if folder.finished():  # finished, whatever became of the batch after it
+            return str(folder.outcome)
         entries = self.batch.result()  # raises what the batch raised
         why = batch_failure(entries, self.workdir)
         if why is not None:
@@ -186,7 +189,7 @@ def batch_failure(entries: dict, workdir) -> str | None:
     """Why a run failed inside its GPU batch, from the batch's result (worker.run_batch's
     {workdir: outcome.json's path or the reason}); None where it finished or has no entry."""
     got = entries.get(str(Path(workdir)))
-    return got if got and not got.endswith("outcome.json") else None
+    return got if got and not got.endswith(RunFolder.OUTCOME) else None
 
 
 class CudaExecutor(_OwnPool):
@@ -223,22 +226,3 @@ class CudaExecutor(_OwnPool):
         self.current = self._submit(_run_batch, [(spec, wd) for spec, wd, _, _ in now], now[0][2])
         for *_, handle in now:
             handle.batch = self.current
-
-
-def make_executor(kind: str, workers: int, threads: int, device: str = "cpu", batch: int = 1,
-                  **options) -> Executor:
-    """The executor of a kind ("local" or "slurm") and device ("cpu" or "cuda"). Each takes
-    only the options it honours: workers for local CPU runs (the runs' threads come with each
-    submit), batch for the GPU, the Slurm options for Slurm (its runs' CPUs: cpus_per_run)."""
-    if kind == "local" and device == "cuda":
-        if options:
-            raise ValueError(f"the GPU executor takes no {', '.join(sorted(options))}")
-        return CudaExecutor(batch)
-    if kind == "local":
-        if options:
-            raise ValueError(f"the local executor takes no {', '.join(sorted(options))}")
-        return LocalExecutor(workers)
-    if kind == "slurm":
-        from dustcollide.campaign.slurm import SlurmExecutor
-        return SlurmExecutor(device=device, batch=batch, **options)
-    raise ValueError(f"executor {kind!r}: expected 'local' or 'slurm'")

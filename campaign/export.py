@@ -17,6 +17,7 @@ and 0.76 µm.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from sqlalchemy.orm import Session
 from dustcollide.campaign.db import Outcome, Run
 from dustcollide.campaign.errors import UserError
 from dustcollide.campaign.outpaths import output_file, write_text
+from dustcollide.campaign.runfolder import RunFolder
 
 FORMATS = {"extxyz": "extxyz", "lammps-dump": "lammpstrj"}  # format -> file extension
 ANGSTROM = 1e10  # Å per metre (extxyz)
@@ -59,14 +61,14 @@ def find_run(engine, key_prefix: str):
 
 
 def _snapshot(run):
-    path = Path(run.workdir or "") / "final.npz"
+    folder = RunFolder(run.workdir or "")
+    path = folder.final
     if not path.exists():
         raise UserError(f"export: run {run.key[:12]} ({run.geometry}, v={run.velocity:g}) is "
                         f"{run.status}: no final snapshot {path} yet (`dustcollide resume` finishes it)")
     try:
-        with np.load(path) as f:
-            return {k: f[k] for k in ("x", "v", "origin", "labels")}
-    except (OSError, KeyError, ValueError) as exc:
+        return folder.read_final()
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise UserError(f"export: {path}: unreadable final snapshot ({exc})") from None
 
 

@@ -7,6 +7,7 @@ figures; the snapshot tableau shows unfinished runs as empty "not finished" pane
 from __future__ import annotations
 
 import re
+import zipfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from sqlalchemy.orm import Session
 
 from dustcollide.campaign.db import Campaign, FragmentSize, MonomerAngle, Outcome, Run, TimeSeries
 from dustcollide.campaign.errors import UserError
+from dustcollide.campaign.runfolder import RunFolder
 
 AXES = {"x": (1, 2), "y": (0, 2), "z": (0, 1)}  # projection along an axis keeps these columns
 ORIGIN_COLOURS = ("tab:blue", "tab:orange")
@@ -273,11 +275,9 @@ def _plot_masses(data, colours) -> Figure:
 
 
 def _load_final(workdir):
-    path = Path(workdir or "") / "final.npz"
     try:
-        with np.load(path) as f:
-            return f["x"], f["origin"], f["labels"]
-    except (OSError, KeyError, ValueError):
+        return tuple(RunFolder(workdir or "").read_final(("x", "origin", "labels")).values())
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
         return None
 
 

@@ -83,7 +83,8 @@ def build_report(engine, campaign: str | None = None, n_boot: int = 1000,
               for sweep, geom in by_group]
     with Session(engine) as s:
         spec_json = s.scalar(select(Campaign.spec_json).where(Campaign.name == campaign))
-    from dustcollide.campaign.plan import group_key, search_states
+    from dustcollide.campaign.plan import group_key
+    from dustcollide.campaign.stored import search_states
     from dustcollide.schemas.campaign import CampaignSpec
     states = search_states(engine, CampaignSpec.model_validate_json(spec_json))
     for g in groups:

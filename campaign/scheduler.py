@@ -23,11 +23,11 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from dustcollide.campaign.db import Campaign, Run, ingest, now, to_run
-from dustcollide.campaign.errors import UserError
-from dustcollide.campaign.executors import make_executor
-from dustcollide.campaign.slurm import (SLURM_LIVE, SLURM_OWNER, SlurmUnavailable, slurm_job_error,
-                                        slurm_states)
-from dustcollide.campaign.worker import RunFailed, read_outcome, read_progress
+from dustcollide.campaign.errors import RunFailed, UserError
+from dustcollide.campaign.executors import CudaExecutor, Executor, LocalExecutor
+from dustcollide.campaign.slurm import (SLURM_LIVE, SLURM_OWNER, SlurmExecutor, SlurmUnavailable,
+                                        slurm_job_error, slurm_states)
+from dustcollide.campaign.runfolder import RunFolder
 
 LEASE_S = 60.0
 HEARTBEAT_S = 5.0
@@ -85,14 +85,14 @@ def _slurm_job(owner: str | None) -> str | None:
 def ingest_finished(engine, key: str, workdir) -> bool:
     """Ingest the run's outcome.json if it has one (written atomically, last: the run finished);
     one that cannot be read is removed, so the run runs again. True if ingested."""
-    outcome = Path(workdir) / "outcome.json"
-    if not outcome.exists():
+    folder = RunFolder(workdir)
+    if not folder.finished():
         return False
     try:
-        ingest(engine, key, read_outcome(outcome))
+        ingest(engine, key, folder.read_outcome())
         return True
     except RunFailed:
-        outcome.unlink()
+        folder.outcome.unlink()
         return False
 
 
@@ -227,6 +227,24 @@ def runnable(engine, campaigns=None, retry_limit=RETRY_LIMIT):
     return [r for r in rows if to_run(r.status, r.attempts, retry_limit)]
 
 
+def make_executor(kind: str, workers: int, threads: int, device: str = "cpu", batch: int = 1,
+                  **options) -> Executor:
+    """The executor of a kind ("local" or "slurm") and device ("cpu" or "cuda"). Each takes
+    only the options it honours: workers for local CPU runs (the runs' threads come with each
+    submit), batch for the GPU, the Slurm options for Slurm (its runs' CPUs: cpus_per_run)."""
+    if kind == "local" and device == "cuda":
+        if options:
+            raise ValueError(f"the GPU executor takes no {', '.join(sorted(options))}")
+        return CudaExecutor(batch)
+    if kind == "local":
+        if options:
+            raise ValueError(f"the local executor takes no {', '.join(sorted(options))}")
+        return LocalExecutor(workers)
+    if kind == "slurm":
+        return SlurmExecutor(device=device, batch=batch, **options)
+    raise ValueError(f"executor {kind!r}: expected 'local' or 'slurm'")
+
+
 def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1,
             retry_limit=RETRY_LIMIT, progress=None, executor_options=None, threads=1,
             device="cpu", batch=None) -> dict:
@@ -300,12 +318,12 @@ def execute(engine, cache_dir: Path, campaigns=None, executor="local", workers=1
                 _renew(engine, [r.id for r in futures.values()])
                 renewed = time.monotonic()
             if progress and getattr(progress, "enabled", True):  # no display: no reading
-                progress.running([(r, read_progress(r.workdir)) for f, r in futures.items()
+                progress.running([(r, RunFolder(r.workdir).read_progress()) for f, r in futures.items()
                                   if f not in done])
             for fut in done:
                 r = futures.pop(fut)
                 try:
-                    outcome = read_outcome(Path(fut.result()))
+                    outcome = RunFolder(Path(fut.result()).parent).read_outcome()
                     ingest(engine, r.key, outcome)
                     counts["done"] += 1
                 except Exception as exc:  # the run failed; the others go on

@@ -11,7 +11,9 @@ import subprocess
 import time
 from pathlib import Path
 
+from dustcollide.campaign.errors import FailedInBatch
 from dustcollide.campaign.executors import Executor, _BatchHandle, _control, batch_failure
+from dustcollide.campaign.runfolder import SLURM, RunFolder
 
 try:  # submitit is a dependency; the import is guarded only so local runs never need it
     from submitit.helpers import Checkpointable as _Checkpointable
@@ -31,29 +33,19 @@ class SlurmUnavailable(RuntimeError):
     """squeue could not be asked (no Slurm here, or slurmctld not answering): states unknown."""
 
 
-def _checkpoint_step(workdir: Path) -> int:
-    ckpt = workdir / "checkpoint.npz"
-    if not ckpt.exists():
-        return 0
-    try:
-        import numpy as np
-        with np.load(ckpt) as z:
-            return int(z["step"])
-    except Exception:  # a corrupted checkpoint is the worker's to report
-        return -1
-
-
 def _log_attempt(workdir: Path) -> None:
     """Each start of a Slurm job appends a line to <workdir>/slurm/attempts.jsonl: job id, host,
     the checkpoint step the run starts from."""
-    (workdir / "slurm").mkdir(parents=True, exist_ok=True)
+    from dustcollide.kernel.state import checkpoint_step
+    folder = RunFolder(workdir)
+    folder.slurm.mkdir(parents=True, exist_ok=True)
     job = os.environ.get("SLURM_ARRAY_JOB_ID")
     job = (f"{job}_{os.environ.get('SLURM_ARRAY_TASK_ID')}" if job
            else os.environ.get("SLURM_JOB_ID", ""))
     entry = {"job": job, "host": socket.gethostname(), "started": time.time(),
              "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", 0) or 0),
-             "resumed_from_step": _checkpoint_step(workdir)}
-    with open(workdir / "slurm" / "attempts.jsonl", "a") as fh:
+             "resumed_from_step": checkpoint_step(folder.checkpoint)}
+    with open(folder.slurm / "attempts.jsonl", "a") as fh:
         fh.write(json.dumps(entry) + "\n")
 
 
@@ -85,7 +77,7 @@ class SlurmBatch(_Checkpointable):
             os.environ["NUMBA_NUM_THREADS"] = os.environ["SLURM_CPUS_PER_TASK"]
         from dustcollide.campaign.worker import run_batch
         for _, wd in items:
-            if not (Path(wd) / "outcome.json").exists():  # a requeued batch: its finished runs stay
+            if not RunFolder(wd).finished():  # a requeued batch: its finished runs stay
                 _log_attempt(Path(wd))
         return run_batch(items, cache_dir)
 
@@ -220,7 +212,8 @@ class SlurmExecutor(Executor):
         items = list(items)
         if not items:
             return []
-        folder = Path(self.folder) if self.folder else Path(items[0][2]).parent / "slurm" / "%j"
+        # the aggregate cache (items' cache_dir) lies in the work folder
+        folder = Path(self.folder) if self.folder else Path(items[0][2]).parent / SLURM / "%j"
         ex = self._executor(folder)
         if self.device == "cuda":
             jobs = self._submit_batches(ex, items)
@@ -230,7 +223,7 @@ class SlurmExecutor(Executor):
                         for spec, wd, cache, _ in items]
         for job, (_, wd, _, _) in zip(jobs, items):
             job = getattr(job, "batch", job)
-            link = Path(wd) / "slurm" / str(job.job_id)
+            link = RunFolder(wd).slurm / str(job.job_id)
             link.parent.mkdir(parents=True, exist_ok=True)
             try:
                 if not link.exists():
@@ -266,7 +259,6 @@ class SlurmExecutor(Executor):
         """The run's function raised (or its batch said it failed): failed; the job ended without
         a result: interrupted."""
         from submitit.core.utils import FailedJobError
-        from dustcollide.campaign.worker import FailedInBatch
         return "failed" if isinstance(exc, (FailedJobError, FailedInBatch)) else "interrupted"
 
     def stop(self):
@@ -314,8 +306,8 @@ def slurm_states(job_ids) -> dict:
 
 def slurm_job_error(workdir, job_id) -> str | None:
     """The error a finished job's run raised (from submitit's result file), or None."""
-    link = Path(workdir) / "slurm" / str(job_id)
-    candidates = [link, Path(workdir).parent.parent / "slurm" / str(job_id)]
+    link = RunFolder(workdir).slurm / str(job_id)
+    candidates = [link, Path(workdir).parent.parent / SLURM / str(job_id)]
     for folder in candidates:
         pkl = folder / f"{job_id}_0_result.pkl"
         if pkl.exists():

@@ -1,82 +1,29 @@
 """One run in its own folder: build or load the aggregates, collide, checkpoint, write the outcome.
 
-A run folder holds spec.json, checkpoint.npz + timeseries.json (the last good state) and, when
-finished, outcome.json. Every file is written to a temporary name and renamed, so a kill at any
-moment leaves either the old or the new file, never half of one. Workers never open the database.
+The folder's files are campaign.runfolder's. Workers never open the database.
 """
 from __future__ import annotations
 
-import json
 import time
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from dustcollide.campaign.errors import RunFailed
 from dustcollide.campaign.provenance import provenance
+from dustcollide.campaign.runfolder import RunFolder
 from dustcollide.schemas.versions import ANALYSIS_VERSION
 from dustcollide.kernel.aggregate import aggregate_structure, cached_aggregate
 from dustcollide.kernel.collision import place_collision
-from dustcollide.kernel.files import atomic_file, remove_partial_files
 from dustcollide.kernel.fragments import fragment_labels
 from dustcollide.kernel.integrate import NumericalFailure, Simulation
+from dustcollide.kernel.state import checkpoint_grains
 from dustcollide.kernel.observables import CollisionObservables
 from dustcollide.schemas.campaign import RunOutcome, RunSpec
 
 # θ = 0 along −x: the paper's "motion to the left" (aggregate 1 starts on the left, moving +x)
 ANGLE_AXIS = np.array([-1.0, 0.0, 0.0])
-
-
-class RunFailed(RuntimeError):
-    """A run that cannot finish: numerical failure, or an unreadable run file."""
-
-
-class FailedInBatch(RunFailed):
-    """A run that its GPU batch reported failed (the batch itself went on)."""
-
-
-def write_atomic(path: Path, text: str) -> None:
-    with atomic_file(path, "w") as fh:
-        fh.write(text)
-
-
-def read_outcome(path: Path) -> RunOutcome:
-    try:
-        return RunOutcome.model_validate_json(path.read_text())
-    except (ValueError, OSError) as exc:
-        raise RunFailed(f"{path}: corrupted outcome file ({str(exc).splitlines()[0]})") from None
-
-
-PROGRESS = "progress.json"
-RUN_FILES = ("spec.json", PROGRESS, "timeseries.json", "checkpoint.npz", "outcome.json", "final.npz")
-
-
-def write_progress(wd: Path, phase: str, step: int, total: int, sim_time: float, started: float,
-                   start_step: int) -> None:
-    """The run's progress for the driver and `status` (local workers and Slurm jobs alike):
-    this attempt began at wall time `started` from step `start_step`."""
-    write_atomic(wd / PROGRESS, json.dumps({
-        "phase": phase, "step": step, "total_steps": total, "simulated_time": sim_time,
-        "started": started, "start_step": start_step, "updated": time.time()}))
-
-
-def read_progress(workdir) -> dict | None:
-    """A running run's progress: phase ("setup": building or loading the aggregates, or
-    "colliding"), fraction of its steps (of the full duration: the early stop may end it sooner),
-    simulated time and the ETA of this attempt at its rate so far; None without a progress file."""
-    try:
-        p = json.loads((Path(workdir) / PROGRESS).read_text())
-        step, total = int(p["step"]), int(p["total_steps"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    done = step - int(p["start_step"])
-    spent = float(p["updated"]) - float(p["started"])
-    eta = None
-    if p["phase"] == "colliding" and done > 0 and spent > 0:
-        eta = max(0.0, (total - step) * spent / done - (time.time() - float(p["updated"])))
-    return {"phase": p["phase"], "step": step, "total_steps": total,
-            "fraction": step / total if total else 0.0, "simulated_time": p["simulated_time"],
-            "eta_s": eta, "updated": p["updated"]}
 
 
 def _row(sim, connect):
@@ -132,21 +79,19 @@ class RunLog:
     contact_pairs(), kinetic_energy(), save_checkpoint() and load_checkpoint()."""
 
     def __init__(self, spec: RunSpec, spec_json: str, workdir, cache_dir, threads=1):
-        self.spec, self.wd = spec, Path(workdir)
-        self.wd.mkdir(parents=True, exist_ok=True)
-        remove_partial_files(self.wd, RUN_FILES)  # this run's folder is its own while it runs
-        if not (self.wd / "spec.json").exists():
-            write_atomic(self.wd / "spec.json", spec_json)
+        self.spec, self.folder = spec, RunFolder(workdir)
+        self.wd = self.folder.path
+        self.folder.open(spec_json)
         control = spec.run
         self.total = control.total_steps
         self.out_every = control.steps(control.output_interval)
         self.ck_every = control.steps(control.checkpoint_interval)
-        write_progress(self.wd, "setup", 0, self.total, 0.0, time.time(), 0)
+        self.folder.write_progress("setup", 0, self.total, 0.0, time.time(), 0)
         self.x, self.v, self.origin, self.reports = setup_collision(spec, cache_dir, threads)
         # the time series (and so the early stop) counts fragments of grains in contact, L < 2r,
         # whatever the analysis says: the analysis reads the final state alone (see `reanalyse`)
         self.connect = 2 * spec.material.radius
-        self.ckpt, self.ts_path = self.wd / "checkpoint.npz", self.wd / "timeseries.json"
+        self.ckpt = self.folder.checkpoint
         self.early = self.done = False
 
     def start(self, sim) -> None:
@@ -154,14 +99,14 @@ class RunLog:
         if self.ckpt.exists():
             try:
                 sim.load_checkpoint(self.ckpt)
-                self.rows = [r for r in json.loads(self.ts_path.read_text()) if r["step"] <= sim.step]
+                self.rows = self.folder.read_timeseries(sim.step)
             except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
                 raise RunFailed(f"{self.ckpt}: corrupted checkpoint ({exc})") from None
         else:
             self.rows = [_row(sim, self.connect)]
         self.t0, self.step0, self.started = time.perf_counter(), sim.step, time.time()
         self.done = sim.step >= self.total
-        write_progress(self.wd, "colliding", sim.step, self.total, sim.time, self.started, self.step0)
+        self.folder.write_progress("colliding", sim.step, self.total, sim.time, self.started, self.step0)
 
     def target(self, step: int) -> int:
         """The next step at which the run is looked at (a time-series row)."""
@@ -170,14 +115,13 @@ class RunLog:
     def record(self, sim) -> bool:
         """At a target step: the row, the early stop, the checkpoint. True once the run is over."""
         self.rows.append(_row(sim, self.connect))
-        write_progress(self.wd, "colliding", sim.step, self.total, sim.time, self.started, self.step0)
+        self.folder.write_progress("colliding", sim.step, self.total, sim.time, self.started, self.step0)
         control = self.spec.run
         if control.early_stop.enabled and _settled(self.rows, control.early_stop.window):
             self.early = self.done = True
             return True
         if sim.step % self.ck_every == 0 and sim.step < self.total:
-            # time series first: a kill between the two leaves rows that resume discards
-            write_atomic(self.ts_path, json.dumps(self.rows))
+            self.folder.write_timeseries(self.rows)
             sim.save_checkpoint(self.ckpt)
         self.done = sim.step >= self.total
         return self.done
@@ -192,15 +136,15 @@ class RunLog:
             max_overlap=sim.max_overlap, wall_s=wall,
             grain_steps_per_s=sim.n * (sim.step - self.step0) / wall if wall > 0 else 0.0,
             aggregates=self.reports, provenance={**provenance(), "seeds": list(spec.seeds), **kernel})
-        _write_result(self.wd, sim.x, sim.v, self.origin, outcome)
-        return str(self.wd / "outcome.json")
+        self.folder.write_result(sim.x, sim.v, self.origin, outcome)
+        return str(self.folder.outcome)
 
 
 def _finished(workdir) -> str | None:
-    path = Path(workdir) / "outcome.json"
-    if path.exists():
-        read_outcome(path)
-        return str(path)
+    folder = RunFolder(workdir)
+    if folder.finished():
+        folder.read_outcome()
+        return str(folder.outcome)
     return None
 
 
@@ -252,15 +196,8 @@ def run_batch(items, cache_dir: str) -> dict:
     views = [BatchRun(batch, r) for r in range(len(logs))]
     kernel = {"device": device_name(), "batch": len(logs)}
     # the readable checkpoints in one go (one neighbour rebuild); RunLog.start reports the others
-    readable = {}
-    for r, log in enumerate(logs):
-        if log.ckpt.exists():
-            try:
-                with np.load(log.ckpt) as z:
-                    if z["x"].shape == (views[r].n, 3):
-                        readable[r] = str(log.ckpt)
-            except (OSError, ValueError, KeyError, zipfile.BadZipFile):
-                pass
+    readable = {r: str(log.ckpt) for r, log in enumerate(logs)
+                if log.ckpt.exists() and checkpoint_grains(log.ckpt) == views[r].n}
     if readable:
         batch.load_checkpoints(readable)
         batch.preloaded = readable
@@ -326,13 +263,6 @@ def analysis_record(analysis) -> dict:
     return {**analysis.model_dump(mode="json"), "version": ANALYSIS_VERSION}
 
 
-def _write_result(wd: Path, x, v, origin, outcome: RunOutcome) -> None:
-    """final.npz, then outcome.json (the run counts as finished once that exists)."""
-    with atomic_file(wd / "final.npz") as fh:
-        np.savez_compressed(fh, x=x, v=v, origin=origin, labels=outcome.labels)
-    write_atomic(wd / "outcome.json", outcome.model_dump_json(exclude={"labels"}))
-
-
 def reanalyse_run(spec_json: str, workdir, cache_dir) -> RunOutcome:
     """Apply spec_json's analysis to a finished run from its final snapshot: the outcome a fresh
     run with that analysis would store (the trajectory, time series and provenance are the run's;
@@ -342,69 +272,17 @@ def reanalyse_run(spec_json: str, workdir, cache_dir) -> RunOutcome:
     Rewrites final.npz (its labels) and outcome.json; a kill between the two leaves the old
     outcome, so doing it again finishes it."""
     spec = RunSpec.model_validate_json(spec_json)
-    wd = Path(workdir)
-    old = read_outcome(wd / "outcome.json")
+    folder = RunFolder(workdir)
+    old = folder.read_outcome()
     try:
-        with np.load(wd / "final.npz") as f:
-            x, v, origin = f["x"], f["v"], f["origin"]
+        x, v, origin = folder.read_final(("x", "v", "origin")).values()
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
-        raise RunFailed(f"{wd / 'final.npz'}: unreadable final snapshot ({exc})") from None
+        raise RunFailed(f"{folder.final}: unreadable final snapshot ({exc})") from None
     keep = old.model_dump(include={"timeseries", "steps", "simulated_time", "early_stopped",
                                    "max_overlap", "wall_s", "grain_steps_per_s"})
     prov = {**old.provenance, "reanalysed": {**provenance(), "analysis": analysis_record(spec.analysis)}}
     aggregates = initial_aggregates(spec, cache_dir)[1]
     outcome = RunOutcome(key=spec.key, **analyse(spec, x, v, origin), **keep, aggregates=aggregates,
                          provenance=prov)
-    _write_result(wd, x, v, origin, outcome)
+    folder.write_result(x, v, origin, outcome)
     return outcome
-
-
-CHECKPOINT_ARRAYS = ("x", "v", "w", "f", "t", "step", "max_overlap", "contact_i", "contact_j", "springs")
-
-
-def check_run_folder(workdir) -> None:
-    """Pre-flight for a run about to be executed: its outcome.json, checkpoint.npz and
-    timeseries.json, where present, must be readable. Reads only; raises UserError naming the
-    file and what to do, so the driver can refuse before it changes anything."""
-    from dustcollide.campaign.errors import UserError
-    wd = Path(workdir)
-    outcome = wd / "outcome.json"
-    if outcome.exists():
-        from pydantic import ValidationError
-        try:
-            try:
-                data = json.loads(outcome.read_bytes())
-            except ValueError as exc:
-                raise ValueError(f"not valid JSON: {exc}") from None
-            try:
-                RunOutcome.model_validate(data)
-            except ValidationError as exc:
-                e = exc.errors()[0]
-                raise ValueError(f"{'.'.join(map(str, e['loc'])) or 'top level'}: {e['msg']}") from None
-        except (ValueError, OSError) as exc:
-            reason = " ".join(str(exc).split())[:120]
-            raise UserError(f"{outcome}: corrupted outcome file ({reason}); delete it to rerun that "
-                            f"run from its last checkpoint") from None
-        return  # a finished run: its outcome is ingested, its checkpoint no longer matters
-    ckpt, ts = wd / "checkpoint.npz", wd / "timeseries.json"
-    if ckpt.exists():
-        restart = (f"delete {ckpt.name} and {ts.name} in {wd} to restart that run from the beginning")
-        try:
-            if not zipfile.is_zipfile(ckpt):
-                raise ValueError("not an .npz (zip) archive")
-            with np.load(ckpt, allow_pickle=False) as z:
-                missing = [k for k in CHECKPOINT_ARRAYS if k not in z.files]
-                if missing:
-                    raise ValueError(f"lacks the arrays {', '.join(missing)}")
-                for k in CHECKPOINT_ARRAYS:
-                    z[k]  # read every array: a truncated member fails here
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
-            reason = " ".join(str(exc).split())[:120] or type(exc).__name__
-            raise UserError(f"{ckpt}: corrupted checkpoint ({reason}); {restart}") from None
-        try:
-            rows = json.loads(ts.read_text())
-            if not isinstance(rows, list) or not all(isinstance(r, dict) and "step" in r for r in rows):
-                raise ValueError("expected a list of time-series rows")
-        except (OSError, ValueError) as exc:
-            reason = " ".join(str(exc).split())[:120]
-            raise UserError(f"{ts}: corrupted time series of the checkpoint ({reason}); {restart}") from None

@@ -16,6 +16,7 @@ from dustcollide.schemas.material import identity_dump
 from dustcollide.schemas.versions import BUILDER_VERSION, KERNEL_VERSION
 from dustcollide.kernel.files import atomic_file
 from dustcollide.kernel.fragments import contact_pairs, fragment_labels
+from dustcollide.kernel.state import kinetic_energy
 
 PARENT_TOLERANCE = 1e-12  # relative slack of the spacing test, so the parent itself never rejects
 
@@ -289,10 +290,6 @@ def rigid_motion(material, x, v, w):
     return xc, vc, np.linalg.solve(I, L)
 
 
-def _kinetic(material, v, w):
-    return 0.5 * material.mass * (v * v).sum() + 0.5 * material.moment_of_inertia * (w * w).sum()
-
-
 def aggregate_structure(material, x) -> dict:
     """The structure of an aggregate: grains, mean coordination number (contacts at L < 2r per
     grain), share of grains with exactly one contact, radius of gyration R_g = √⟨|x − x_cm|²⟩ [m]
@@ -343,10 +340,10 @@ def relax_aggregate(material, x, protocol, semi_axes=None, threads=1):
     sim.run(protocol.free_steps)
     xr, v, w = sim.x.copy(), sim.v.copy(), sim.w.copy()
     ebr = material.breakup_energy
-    ke = _kinetic(material, v, w) / (n * ebr)
+    ke = kinetic_energy(material, v, w) / (n * ebr)
     xc, vc, omega = rigid_motion(material, xr, v, w)
     vi = v - vc - np.cross(omega, xr - xc)
-    ke_int = _kinetic(material, vi, w - omega) / (n * ebr)
+    ke_int = kinetic_energy(material, vi, w - omega) / (n * ebr)
     xr -= xc
     info = analyse_aggregate(material, xr, semi_axes)
     accepted = (info["n_fragments"] == 1 and ke < protocol.max_kinetic_energy)

@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from dustcollide.schemas.material import Material
+from dustcollide.kernel.state import kinetic_energy
 
 FILLING_FACTOR = 0.24
 VELOCITY = 10.0   # m/s, relative
@@ -187,9 +188,7 @@ class _LammpsPeer:
             nlocal = self.lmp.extract_global("nlocal")
             vv = np.array(self.lmp.numpy.extract_atom("v")[:nlocal])
             ww = np.array(self.lmp.numpy.extract_atom("omega")[:nlocal])
-            m = self.m
-            ke = 0.5 * m.mass * (vv**2).sum() + 0.5 * m.moment_of_inertia * (ww**2).sum()
-            return rss, float(ke), int(nlocal)
+            return rss, kinetic_energy(self.m, vv, ww), int(nlocal)
         finally:
             self.close()
 

@@ -27,7 +27,7 @@ from numba import cuda, njit
 
 from dustcollide.kernel.contact import (DELTA_MAX, DRAG, DT, INERTIA, MASS, R, N_PARAMS, N_SPRING,
                                         make_contact_functions, pack_parameters)
-from dustcollide.kernel.files import atomic_file
+from dustcollide.kernel.state import kinetic_energy, load_checkpoint, save_checkpoint
 from dustcollide.kernel.integrate import NumericalFailure
 from dustcollide.kernel.neighbors import build_neighbors
 
@@ -416,9 +416,7 @@ class BatchSimulation:
         return self.steps[r] * self.dt
 
     def kinetic_energy(self, r) -> float:
-        m = self.materials[r]
-        v, w = self.array("v", r), self.array("w", r)
-        return float(0.5 * m.mass * (v**2).sum() + 0.5 * m.moment_of_inertia * (w**2).sum())
+        return kinetic_energy(self.materials[r], self.array("v", r), self.array("w", r))
 
     def contact_pairs(self, r, history=True):
         """(i, j) of run r's touching contacts, i < j (local indices), as of the last force
@@ -439,9 +437,8 @@ class BatchSimulation:
         """Run r's state in the CPU kernel's checkpoint format (Simulation.load_checkpoint)."""
         x, v, w, f, t = self.state(r)
         i, j, s = self.contact_pairs(r)
-        with atomic_file(path) as fh:
-            np.savez(fh, x=x, v=v, w=w, f=f, t=t, step=np.int64(self.steps[r]),
-                     max_overlap=self.max_overlap[r], contact_i=i, contact_j=j, springs=s)
+        save_checkpoint(path, x=x, v=v, w=w, f=f, t=t, step=self.steps[r], max_overlap=self.max_overlap[r],
+                        contact_i=i, contact_j=j, springs=s)
 
     def load_checkpoint(self, r, path) -> None:
         """Run r's state from a checkpoint of either kernel (Simulation.save_checkpoint format)."""
@@ -451,13 +448,8 @@ class BatchSimulation:
         """Several runs' states ({run: checkpoint path}) with one neighbour rebuild for all."""
         saved = {}
         for r, path in paths.items():
-            a, b = self.offset[r], self.offset[r + 1]
-            with np.load(os.fspath(path)) as z:
-                if z["x"].shape != (b - a, 3):
-                    raise ValueError(f"checkpoint {path}: holds {len(z['x'])} grains, expected {b - a}")
-                saved[r] = {k: z[k] for k in ("x", "v", "w", "f", "t", "contact_i", "contact_j", "springs")}
-                self.steps[r] = int(z["step"])
-                self.max_overlap[r] = float(z["max_overlap"])
+            saved[r] = load_checkpoint(path, self.offset[r + 1] - self.offset[r])
+            self.steps[r], self.max_overlap[r] = saved[r]["step"], saved[r]["max_overlap"]
         for name in ("x", "v", "w", "f", "t"):
             host = self._host(name).copy()
             for r, z in saved.items():

@@ -15,7 +15,6 @@ every access that LLVM drops only where it can prove the index >= 0 (together 1.
 """
 from __future__ import annotations
 
-import os
 
 import numba
 import numpy as np
@@ -24,7 +23,7 @@ from numba import njit, prange, uint64
 from dustcollide.kernel.contact import (BLOCK, DELTA_MAX, DRAG, DT, FADH, IN_D, IN_L2, IN_S, IN_VR, IN_WI,
                             IN_WJ, INERTIA, KN, KR, KS, KT, MASS, N_IN, N_OUT, OUT_DELTA, OUT_F,
                             N_SPRING, OUT_S, OUT_TI, OUT_TJ, R, STRIDE, contact_block, pack_parameters)
-from dustcollide.kernel.files import atomic_file
+from dustcollide.kernel.state import kinetic_energy, load_checkpoint, save_checkpoint
 from dustcollide.kernel.neighbors import build_neighbors, cross_entries, transfer_springs
 
 N_PAIR = 9    # force on i[3], torque on i[3], torque on j[3]
@@ -387,8 +386,7 @@ class Simulation:
         return self.grain_of[sel], self.index[sel]
 
     def kinetic_energy(self) -> float:
-        m = self.material
-        return float(0.5 * m.mass * (self.v**2).sum() + 0.5 * m.moment_of_inertia * (self.w**2).sum())
+        return kinetic_energy(self.material, self.v, self.w)
 
     def potential_energy(self) -> float:
         return float(potential_energy(self.x, self.P, self.start, self.index, self.springs))
@@ -397,27 +395,19 @@ class Simulation:
         m = self.material
         return m.mass * np.cross(self.x, self.v).sum(axis=0) + m.moment_of_inertia * self.w.sum(axis=0)
 
-    # --- checkpoints: the whole state, written atomically ---
+    # --- checkpoints: the whole state (kernel.state's format) ---
     def save_checkpoint(self, path) -> None:
         i, j = self.contact_pairs()
-        sel = self.touch.astype(bool)
-        with atomic_file(path) as fh:
-            np.savez(fh, x=self.x, v=self.v, w=self.w, f=self.f, t=self.t,
-                     step=np.int64(self.step), max_overlap=self.max_overlap,
-                     contact_i=i, contact_j=j, springs=self.springs[sel])
+        save_checkpoint(path, x=self.x, v=self.v, w=self.w, f=self.f, t=self.t, step=self.step,
+                        max_overlap=self.max_overlap, contact_i=i, contact_j=j,
+                        springs=self.springs[self.touch.astype(bool)])
 
     def load_checkpoint(self, path) -> None:
-        with np.load(os.fspath(path)) as z:
-            if z["x"].shape != self.x.shape:
-                raise ValueError(f"checkpoint {path}: holds {len(z['x'])} grains, expected {self.n}")
-            self.x[:] = z["x"]
-            self.v[:] = z["v"]
-            self.w[:] = z["w"]
-            self.f[:] = z["f"]
-            self.t[:] = z["t"]
-            self.step = int(z["step"])
-            self.max_overlap = float(z["max_overlap"])
-            ci, cj, cs = z["contact_i"], z["contact_j"], z["springs"]
+        z = load_checkpoint(path, self.n)
+        for name in ("x", "v", "w", "f", "t"):
+            getattr(self, name)[:] = z[name]
+        self.step, self.max_overlap = z["step"], z["max_overlap"]
+        ci, cj, cs = z["contact_i"], z["contact_j"], z["springs"]
         counts = np.bincount(ci, minlength=self.n)
         old_start = np.zeros(self.n + 1, dtype=np.int64)
         np.cumsum(counts, out=old_start[1:])

@@ -184,7 +184,8 @@ def test_a_run_failed_for_good_does_not_stall_its_search(searched, tmp_path):
     velocities = {v for v, *_ in runs_of(d / "db.sqlite")}
     assert velocities > {0.25, 2.0, 4.0, 2000.0}                   # later rounds were planned
     from dustcollide.campaign.db import open_database
-    from dustcollide.campaign.plan import load_spec, search_states
+    from dustcollide.campaign.plan import load_spec
+    from dustcollide.campaign.stored import search_states
     engine = open_database(str(d / "db.sqlite"), create=False)
     (state,) = search_states(engine, load_spec(d / "f.yaml"), retry_limit=1).values()
     engine.dispose()
