@@ -407,6 +407,122 @@ def _execution_options(executor, workers, threads, device, batch, gpus_per_job, 
     return {**(options or {}), **check_device_options(device, batch, executor, threads, gpus_per_job)}, threads
 
 
+def status_document(db: Optional[str] = None) -> dict:
+    """What `status --json` prints: counts of runs by status per campaign, and where there are
+    any: the Slurm jobs' counts, each running run's progress, each failed run's reason, each
+    velocity search's state, and "read_only" where the database could only be read (its counts
+    as stored). Ingests the Slurm runs that have finished, where it may write."""
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+    from dustcollide.campaign.db import Campaign, Run, open_for_reading, status_counts
+    from dustcollide.campaign.runfolder import RunFolder
+    from dustcollide.campaign.scheduler import slurm_overview
+    engine, can_write = open_for_reading(database(db))
+    # asks Slurm only when some run is held by a Slurm job; syncs only a database it may write
+    live = slurm_overview(engine, sync=can_write)
+    data = status_counts(engine)
+    with Session(engine) as s:
+        rows = s.execute(select(Campaign.name, Run.key, Run.geometry, Run.velocity, Run.replica,
+                                Run.workdir, Run.lease_owner).join(Campaign)
+                         .where(Run.status == "running").order_by(Run.id)).all()
+    running = []
+    for name, key, geometry, velocity, replica, workdir, owner in rows:
+        p = RunFolder(workdir).read_progress() or {}
+        running.append({"campaign": name, "key": key, "geometry": geometry, "velocity": velocity,
+                        "replica": replica, "held_by": owner, "phase": p.get("phase"),
+                        "fraction": p.get("fraction"), "step": p.get("step"),
+                        "total_steps": p.get("total_steps"),
+                        "simulated_time": p.get("simulated_time"), "eta_s": p.get("eta_s")})
+    failed, searches = failed_runs(engine), search_summaries(engine)
+    return {"campaigns": data, **({"slurm": live} if live else {}),   # the contract, plus
+            **({"running": running} if running else {}),              # what is going on
+            **({"failed": failed} if failed else {}),
+            **({"search": searches} if searches else {}),
+            **({} if can_write else {"read_only": True})}
+
+
+def search_summary(state) -> dict:
+    """What status and report say of one group's velocity search."""
+    return {"round": state.round, "rounds": len(state.rounds), "converged": state.converged,
+            "stopped": state.stopped, "in_progress": state.in_progress,
+            "sampled": state.sampled, "max_velocities": state.max_velocities,
+            "targets": [{"target": t.target, "status": t.status,
+                         "bracket": list(t.bracket) if t.bracket else None, "estimate": t.estimate,
+                         "bound": t.bound, "non_monotone": t.non_monotone, "turns": list(t.turns)}
+                        for t in state.targets]}
+
+
+def search_summaries(engine) -> dict:
+    """{campaign: [{"sweep", "geometry", **search_summary}]} for the campaigns with a search."""
+    import json
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+    from dustcollide.campaign.db import Campaign
+    from dustcollide.campaign.stored import search_states
+    from dustcollide.schemas.campaign import CampaignSpec
+    with Session(engine) as s:
+        specs = [CampaignSpec.model_validate_json(j) for j in s.scalars(select(Campaign.spec_json))]
+    out = {}
+    for spec in specs:
+        for key, state in search_states(engine, spec).items():
+            g = json.loads(key)
+            out.setdefault(spec.name, []).append({"sweep": g["sweep"], "geometry": g["geometry"],
+                                                  **search_summary(state)})
+    return out
+
+
+def reanalyse_campaign(spec, db: Optional[str] = None, workdir=None, progress=None, notice=None) -> dict:
+    """Apply a spec's `analysis` to the finished runs of its stored campaign, from their final
+    snapshots, and record the aggregates' structure again from the aggregate cache, as
+    `dustcollide reanalyse` does (safe to stop and repeat). Returns what `reanalyse --json`
+    prints: {"campaign", "reanalysed", "already", "failed", "analysis"}."""
+    from sqlalchemy import select, update
+    from sqlalchemy.orm import Session
+    from dustcollide.campaign.db import Campaign, Outcome, Run, ingest, open_database
+    from dustcollide.campaign.errors import RunFailed
+    from dustcollide.campaign.plan import load_spec
+    from dustcollide.campaign.worker import analysis_record, reanalyse_run
+    from dustcollide.schemas.campaign import RunSpec
+    progress, db = progress or Quiet(), database(db)
+    name = load_spec(spec).name
+    check = open_database(db, create=False)  # an existing database, holding that campaign
+    with Session(check) as s:
+        names = list(s.scalars(select(Campaign.name)))
+    check.dispose()
+    if name not in names:
+        raise UserError(f"{spec}: campaign {name!r} is not in the database (it holds "
+                        f"{', '.join(names) or 'none'}); expected a spec of a stored campaign")
+    cs, _, engine, _, _ = register_spec(
+        spec, db, workdir, notice=notice, command="reanalyse",
+        advice="reanalyse applies only a spec's `analysis`: change nothing else of the stored "
+               "campaign's spec, or `run` this one under another name with --as")
+    wanted = analysis_record(cs.analysis)
+    with Session(engine) as s:
+        rows = s.execute(select(Run.key, Run.spec_json, Run.workdir, Outcome.analysis)
+                         .join(Outcome).join(Campaign).where(Run.status == "done", Campaign.name == cs.name)
+                         .order_by(Run.id)).all()
+    # a kill between the outcome and the run's spec leaves the spec behind: that is redone too
+    todo = [r for r in rows if r.analysis != wanted
+            or RunSpec.model_validate_json(r.spec_json).analysis != cs.analysis]
+    progress.start(len(todo))
+    done, failed = 0, []
+    for key, spec_json, wd, _ in todo:
+        new = RunSpec.model_validate_json(spec_json).model_copy(update={"analysis": cs.analysis})
+        try:
+            outcome = reanalyse_run(new.model_dump_json(), wd, workroot(db, workdir) / AGGREGATES)
+        except RunFailed as exc:
+            failed.append({"key": key, "error": str(exc)})
+            continue
+        finally:
+            progress.advance(1)
+        ingest(engine, key, outcome)
+        with Session(engine) as s, s.begin():
+            s.execute(update(Run).where(Run.key == key).values(spec_json=new.model_dump_json()))
+        done += 1
+    return {"campaign": cs.name, "reanalysed": done, "already": len(rows) - len(todo),
+            "failed": failed, "analysis": wanted}
+
+
 # ---------------------------------------------------------------------------------- physics
 
 def material(preset: str = "silica-0.76um", **overrides):

@@ -66,9 +66,6 @@ def _plan(spec_path: Path, db: str, workdir: Optional[Path], rename: Optional[st
                              command=_command() or "plan")
 
 
-from sqlalchemy.orm import Session  # noqa: E402  (used by the helpers below)
-
-
 @app.command()
 def plan(spec: Path = typer.Argument(..., help="campaign spec (YAML)"), db: Optional[str] = DbOpt,
          workdir: Optional[Path] = WorkOpt, rename: Optional[str] = AsOpt, as_json: bool = JsonOpt):
@@ -228,7 +225,6 @@ def _progress_bar(as_json: bool, executor):
         progress.stop()
 
 
-_failed_runs = api.failed_runs
 
 
 def _failed_lines(failed) -> list[str]:
@@ -274,32 +270,13 @@ def resume(db: Optional[str] = DbOpt, campaign: Optional[str] = typer.Option(Non
 def status(db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
     """Counts of runs by status per campaign; each running run's fraction and ETA, each failed
     run's reason."""
-    from sqlalchemy import select
-    from sqlalchemy.orm import Session
-    from dustcollide.campaign.db import STATUSES, Campaign, Run, open_for_reading, status_counts
-    from dustcollide.campaign.scheduler import slurm_overview
+    from dustcollide.campaign.db import STATUSES
     from dustcollide.campaign.plan import group_label
-    from dustcollide.campaign.runfolder import RunFolder
-    engine, can_write = open_for_reading(_db(db))
-    # asks Slurm only when some run is held by a Slurm job; syncs only a database it may write
-    live = slurm_overview(engine, sync=can_write)
-    data = status_counts(engine)
-    with Session(engine) as s:
-        rows = s.execute(select(Campaign.name, Run.key, Run.geometry, Run.velocity, Run.replica,
-                                Run.workdir, Run.lease_owner).join(Campaign)
-                         .where(Run.status == "running").order_by(Run.id)).all()
-    running = []
-    for name, key, geometry, velocity, replica, workdir, owner in rows:
-        p = RunFolder(workdir).read_progress() or {}
-        running.append({"campaign": name, "key": key, "geometry": geometry, "velocity": velocity,
-                        "replica": replica, "held_by": owner, "phase": p.get("phase"),
-                        "fraction": p.get("fraction"), "step": p.get("step"),
-                        "total_steps": p.get("total_steps"),
-                        "simulated_time": p.get("simulated_time"), "eta_s": p.get("eta_s")})
-    failed = _failed_runs(engine)
-    searches = _search_summaries(engine)
-    lines = [] if can_write else ["(read-only database: the counts as stored; runs that finished "
-                                  "since were not ingested)"]
+    doc = api.status_document(_db(db))
+    data, live, running = doc["campaigns"], doc.get("slurm", {}), doc.get("running", [])
+    failed, searches = doc.get("failed", []), doc.get("search", {})
+    lines = (["(read-only database: the counts as stored; runs that finished since were not ingested)"]
+             if doc.get("read_only") else [])
     for name, c in data.items():
         line = f"{name}: " + ", ".join(f"{c[k]} {k}" for k in STATUSES)
         if live.get(name):
@@ -315,41 +292,7 @@ def status(db: Optional[str] = DbOpt, as_json: bool = JsonOpt):
         lines += _failed_lines(f for f in failed if f["campaign"] == name)
         lines += [f"  search {group_label(g['geometry'], g['sweep'])}: {_search_text(g)}"
                   for g in searches.get(name, [])]
-    doc = {"campaigns": data, **({"slurm": live} if live else {}),   # the contract, plus
-           **({"running": running} if running else {}),              # what is going on
-           **({"failed": failed} if failed else {}),
-           **({"search": searches} if searches else {}),
-           **({} if can_write else {"read_only": True})}
     _emit(doc, as_json, "\n".join(lines) or "no campaigns")
-
-
-def search_summary(state) -> dict:
-    """What status and report say of one group's velocity search."""
-    return {"round": state.round, "rounds": len(state.rounds), "converged": state.converged,
-            "stopped": state.stopped, "in_progress": state.in_progress,
-            "sampled": state.sampled, "max_velocities": state.max_velocities,
-            "targets": [{"target": t.target, "status": t.status,
-                         "bracket": list(t.bracket) if t.bracket else None, "estimate": t.estimate,
-                         "bound": t.bound, "non_monotone": t.non_monotone, "turns": list(t.turns)}
-                        for t in state.targets]}
-
-
-def _search_summaries(engine) -> dict:
-    """{campaign: [{"sweep", "geometry", **search_summary}]} for the campaigns with a search."""
-    import json
-    from sqlalchemy import select
-    from dustcollide.campaign.db import Campaign
-    from dustcollide.campaign.stored import search_states
-    from dustcollide.schemas.campaign import CampaignSpec
-    with Session(engine) as s:
-        specs = [CampaignSpec.model_validate_json(j) for j in s.scalars(select(Campaign.spec_json))]
-    out = {}
-    for spec in specs:
-        for key, state in search_states(engine, spec).items():
-            g = json.loads(key)
-            out.setdefault(spec.name, []).append({"sweep": g["sweep"], "geometry": g["geometry"],
-                                                  **search_summary(state)})
-    return out
 
 
 def _search_text(g) -> str:
@@ -370,58 +313,15 @@ def reanalyse(spec: Path = typer.Argument(..., help="campaign spec (YAML) whose 
     """Apply the spec's `analysis` to the finished runs of its campaign, from their final
     snapshots, and record the aggregates' structure again from the aggregate cache; runs not
     yet done take it when they run. Safe to stop and repeat."""
-    from sqlalchemy import select, update
-    from dustcollide.campaign.db import Campaign, Outcome, Run, ingest, open_database
-    from dustcollide.campaign.errors import RunFailed
-    from dustcollide.campaign.runfolder import AGGREGATES
-    from dustcollide.campaign.worker import reanalyse_run
-    from dustcollide.schemas.campaign import RunSpec
-    from dustcollide.campaign.plan import load_spec
-    db = _db(db)
-    name = load_spec(spec).name
-    check = open_database(db, create=False)  # an existing database, holding that campaign
-    with Session(check) as s:
-        names = list(s.scalars(select(Campaign.name)))
-    check.dispose()
-    if name not in names:
-        raise UserError(f"{spec}: campaign {name!r} is not in the database (it holds "
-                        f"{', '.join(names) or 'none'}); expected a spec of a stored campaign")
-    cs, _, engine, _, _ = _plan(spec, db, workdir,
-                                advice="reanalyse applies only a spec's `analysis`: change nothing "
-                                       "else of the stored campaign's spec, or `run` this one under "
-                                       "another name with --as")
-    from dustcollide.campaign.worker import analysis_record
-    wanted = analysis_record(cs.analysis)
-    with Session(engine) as s:
-        rows = s.execute(select(Run.key, Run.spec_json, Run.workdir, Outcome.analysis)
-                         .join(Outcome).join(Campaign).where(Run.status == "done", Campaign.name == cs.name)
-                         .order_by(Run.id)).all()
-    # a kill between the outcome and the run's spec leaves the spec behind: that is redone too
-    todo = [r for r in rows if r.analysis != wanted
-            or RunSpec.model_validate_json(r.spec_json).analysis != cs.analysis]
     progress = _Progress(not as_json)
-    progress.start(len(todo))
-    done, failed = 0, []
     try:
-        for key, spec_json, wd, _ in todo:
-            new = RunSpec.model_validate_json(spec_json).model_copy(update={"analysis": cs.analysis})
-            try:
-                outcome = reanalyse_run(new.model_dump_json(), wd, _workroot(db, workdir) / AGGREGATES)
-            except RunFailed as exc:
-                failed.append({"key": key, "error": str(exc)})
-                continue
-            finally:
-                progress.advance(1)
-            ingest(engine, key, outcome)
-            with Session(engine) as s, s.begin():
-                s.execute(update(Run).where(Run.key == key).values(spec_json=new.model_dump_json()))
-            done += 1
+        data = api.reanalyse_campaign(spec, _db(db), workdir, progress,
+                                      notice=lambda t: typer.echo(t, err=True))
     finally:
         progress.stop()
-    data = {"campaign": cs.name, "reanalysed": done, "already": len(rows) - len(todo),
-            "failed": failed, "analysis": wanted}
-    text = (f"{cs.name}: reanalysed {done} finished run(s), {len(rows) - len(todo)} already had "
-            f"this analysis" + "".join(f"\n  failed {f['key'][:12]}: {f['error']}" for f in failed))
+    failed = data["failed"]
+    text = (f"{data['campaign']}: reanalysed {data['reanalysed']} finished run(s), {data['already']} "
+            f"already had this analysis" + "".join(f"\n  failed {f['key'][:12]}: {f['error']}" for f in failed))
     _emit(data, as_json, text)
     if failed:
         raise typer.Exit(1)
