@@ -80,6 +80,17 @@ def make_contact_functions(jit):
         return P[KN] * delta * math.sqrt(delta) - P[FADH] - P[DAMP] * math.sqrt(P[REFF] * delta) * vn
 
     @jit
+    def clip(hx, hy, hz, limit):
+        """h scaled back along its direction to |h| = limit where longer (never reset to zero)."""
+        mag2 = hx * hx + hy * hy + hz * hz
+        if mag2 > limit * limit:
+            scale = limit / math.sqrt(mag2)
+            hx *= scale
+            hy *= scale
+            hz *= scale
+        return hx, hy, hz
+
+    @jit
     def spring_update(sx, sy, sz, nx, ny, nz, ux, uy, uz, dt, crit):
         """Rotate a stored spring into the tangent plane keeping its length, add u·dt, yield at crit."""
         old2 = sx * sx + sy * sy + sz * sz
@@ -93,31 +104,12 @@ def make_contact_functions(jit):
             sx *= scale
             sy *= scale
             sz *= scale
-        sx += ux * dt
-        sy += uy * dt
-        sz += uz * dt
-        mag2 = sx * sx + sy * sy + sz * sz
-        if mag2 > crit * crit:
-            # truncate along the current direction to the limit (never reset to zero)
-            scale = crit / math.sqrt(mag2)
-            sx *= scale
-            sy *= scale
-            sz *= scale
-        return sx, sy, sz
+        return clip(sx + ux * dt, sy + uy * dt, sz + uz * dt, crit)  # the yield: truncated to crit
 
     @jit
     def damped(fx, fy, fz, gx, gy, gz, limit):
         """f + g (a spring's force and its viscous part), scaled back to |f + g| = limit if above."""
-        hx = fx + gx
-        hy = fy + gy
-        hz = fz + gz
-        mag2 = hx * hx + hy * hy + hz * hz
-        if mag2 > limit * limit:
-            scale = limit / math.sqrt(mag2)
-            hx *= scale
-            hy *= scale
-            hz *= scale
-        return hx, hy, hz
+        return clip(fx + gx, fy + gy, fz + gz, limit)
 
     @jit
     def contact_forces(dx, dy, dz, L, vrx, vry, vrz, wix, wiy, wiz, wjx, wjy, wjz,

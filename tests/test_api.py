@@ -126,6 +126,12 @@ def test_plan_and_run_campaign_are_the_clis(tmp_path):
     assert a == b   # the same outcomes, bit for bit
     again = dustcollide.run_campaign(spec, db=tmp_path / "api.sqlite", workers=2)
     assert again["ran"]["done"] == 0   # nothing left: done runs are skipped
+    resumed = dustcollide.resume_campaigns(db=tmp_path / "api.sqlite", campaign="tiny")
+    assert resumed == json.loads(cli("resume", "--db", tmp_path / "cli.sqlite", "--campaign", "tiny",
+                                     "--json").stdout)
+    assert resumed["ran"]["done"] == 0 and resumed["campaigns"]["tiny"]["done"] == 2
+    status = dustcollide.status_document(db=tmp_path / "api.sqlite")
+    assert status == json.loads(cli("status", "--db", tmp_path / "cli.sqlite", "--json").stdout)
 
 
 def test_bad_input_raises_the_clis_message(tmp_path):
