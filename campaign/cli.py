@@ -477,7 +477,7 @@ def _check_read_only_sql(sql: str) -> str:
 
 @app.command()
 def query(sql: str = typer.Argument(..., help="one read-only SQL statement"), db: Optional[str] = DbOpt,
-          csv: bool = typer.Option(False, "--csv"), as_json: bool = JsonOpt):
+          csv: bool = typer.Option(False, "--csv", help="print the rows as CSV (a header line first) on stdout"), as_json: bool = JsonOpt):
     """Read-only SQL over the results (e.g. SELECT * FROM results); also PRAGMA table_info(TABLE)."""
     from sqlalchemy import text
     from sqlalchemy.exc import DBAPIError
