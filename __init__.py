@@ -18,10 +18,10 @@ except _metadata.PackageNotFoundError:  # a source tree that was never installed
     __version__ = "0+unknown"
 
 from dustcollide.campaign.api import (Study, StudyRun, curve_critical_velocities,  # noqa: E402
-                                      material, open, pair, plan_campaign, reanalyse_campaign,
+                                      material, open, pair, plan_campaign, query, reanalyse_campaign,
                                       resume_campaigns, run_campaign, status_document)
 from dustcollide.campaign.errors import UserError  # noqa: E402
 
 __all__ = ["open", "Study", "StudyRun", "plan_campaign", "run_campaign", "resume_campaigns",
-           "status_document", "reanalyse_campaign", "material", "pair", "curve_critical_velocities",
+           "status_document", "reanalyse_campaign", "query", "material", "pair", "curve_critical_velocities",
            "UserError", "__version__"]

@@ -523,6 +523,13 @@ def reanalyse_campaign(spec, db: Optional[str] = None, workdir=None, progress=No
             "failed": failed, "analysis": wanted}
 
 
+def query(sql: str, db: Optional[str] = None) -> tuple[list, list]:
+    """One read-only SQL statement over a result database, as `dustcollide query`: (column names,
+    rows as tuples), floats exact. UserError for anything but one statement that reads."""
+    from dustcollide.campaign.query import run_query
+    return run_query(sql, database(db))
+
+
 # ---------------------------------------------------------------------------------- physics
 
 def material(preset: str = "silica-0.76um", **overrides):

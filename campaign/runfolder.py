@@ -11,7 +11,8 @@
             checkpoint.npz           the last good state (format: kernel.state)
             final.npz                the final state: x, v, origin, fragment labels
             outcome.json             written last: the run has finished
-            slurm/                   its Slurm jobs' attempts and logs
+            slurm/attempts.jsonl     a line per start of one of its Slurm jobs
+            slurm/<job>              a link to that job's submitit folder
 
 Every file is written to a temporary name and renamed (kernel.files.atomic_file), so a kill at
 any moment leaves either the old or the new file, never half of one. Importing the kernel package
@@ -88,6 +89,13 @@ class RunFolder:
     final = property(lambda self: self.path / self.FINAL)
     outcome = property(lambda self: self.path / self.OUTCOME)
     slurm = property(lambda self: self.path / SLURM)
+
+    def log_attempt(self, entry: dict) -> None:
+        """A start of a Slurm job on this run: one JSON line appended (a line cut short by a kill
+        is the last one, and only a log)."""
+        self.slurm.mkdir(parents=True, exist_ok=True)
+        with open(self.slurm / "attempts.jsonl", "a") as fh:
+            fh.write(json.dumps(entry) + "\n")
 
     def finished(self) -> bool:
         return self.outcome.exists()

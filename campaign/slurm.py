@@ -2,7 +2,6 @@
 SlurmBatch), and what squeue and sacct say of the jobs (slurm_states, slurm_job_error)."""
 from __future__ import annotations
 
-import json
 import os
 import re
 import shlex
@@ -38,15 +37,13 @@ def _log_attempt(workdir: Path) -> None:
     the checkpoint step the run starts from."""
     from dustcollide.kernel.state import checkpoint_step
     folder = RunFolder(workdir)
-    folder.slurm.mkdir(parents=True, exist_ok=True)
     job = os.environ.get("SLURM_ARRAY_JOB_ID")
     job = (f"{job}_{os.environ.get('SLURM_ARRAY_TASK_ID')}" if job
            else os.environ.get("SLURM_JOB_ID", ""))
     entry = {"job": job, "host": socket.gethostname(), "started": time.time(),
              "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", 0) or 0),
              "resumed_from_step": checkpoint_step(folder.checkpoint)}
-    with open(folder.slurm / "attempts.jsonl", "a") as fh:
-        fh.write(json.dumps(entry) + "\n")
+    folder.log_attempt(entry)
 
 
 class SlurmRun(_Checkpointable):

@@ -130,6 +130,10 @@ def test_plan_and_run_campaign_are_the_clis(tmp_path):
     assert resumed == json.loads(cli("resume", "--db", tmp_path / "cli.sqlite", "--campaign", "tiny",
                                      "--json").stdout)
     assert resumed["ran"]["done"] == 0 and resumed["campaigns"]["tiny"]["done"] == 2
+    sql = "SELECT key, velocity, growth_ratio FROM results ORDER BY key"
+    cols, rows = dustcollide.query(sql, tmp_path / "api.sqlite")
+    assert [dict(zip(cols, r)) for r in rows] == json.loads(cli("query", sql, "--db", tmp_path / "cli.sqlite",
+                                                                "--json").stdout)
     status = dustcollide.status_document(db=tmp_path / "api.sqlite")
     assert status == json.loads(cli("status", "--db", tmp_path / "cli.sqlite", "--json").stdout)
 
