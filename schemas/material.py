@@ -197,7 +197,13 @@ def identity_dump(material: Material) -> dict:
     return data
 
 
-MATERIAL_PRESETS: dict[str, Material] = {"silica-0.76um": Material()}
+# FITTED, not the paper's: the closest point to the paper's sph-sph critical velocities found by
+# docs/calibration.md (A and ξ_r,crit, each inside its literature range; docs/model.md §3.2, §4.3).
+FITTED = "silica-0.76um-fitted"
+MATERIAL_PRESETS: dict[str, Material] = {
+    "silica-0.76um": Material(),
+    FITTED: Material(name=FITTED, normal_damping=55.6, rolling_critical_displacement=3.2e-9),
+}
 
 
 def material_preset(name: str, **overrides) -> Material:
