@@ -1,0 +1,36 @@
+"""Merge a calibration database's finished runs into docs/validation/results.csv.
+
+    python docs/calibration/merge_results.py DB [docs/validation/results.csv]
+
+Rows of campaigns named calibration-* or paper-20000-* that DB holds replace the CSV's rows with
+the same campaign, geometry, velocity, replica and sweep, or are added; every other row is kept
+as it is, so runs of a database that is gone stay in the CSV. The CSV's columns are taken from the
+`results` view (`dustcollide query SQL --csv`)."""
+import csv
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+db = sys.argv[1]
+out = Path(sys.argv[2] if len(sys.argv) > 2 else Path(__file__).parents[1] / "validation" / "results.csv")
+old = list(csv.DictReader(out.open()))
+header = list(old[0].keys())
+sql = (f"SELECT {', '.join(header)} FROM results WHERE status = 'done' AND "
+       "(campaign LIKE 'calibration-%' OR campaign LIKE 'paper-20000-%')")
+text = subprocess.run(["dustcollide", "query", sql, "--db", db, "--csv"], check=True,
+                      capture_output=True, text=True).stdout
+new = list(csv.DictReader(io.StringIO(text)))
+
+
+def key(row):
+    return (row["campaign"], row["geometry"], float(row["velocity"]), int(row["replica"]), row["sweep"])
+
+
+fresh = {key(r): r for r in new}
+rows = [fresh.pop(key(r), r) for r in old] + sorted(fresh.values(), key=key)
+with out.open("w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=header)
+    w.writeheader()
+    w.writerows(rows)
+print(f"{out}: {len(rows)} rows, {len(new)} of them from {db}")
