@@ -8,19 +8,25 @@
   80–100° (the collision plane ± 10°; 0.174 for an isotropic spray) and within 60–120° (0.5), and
   the bin of the peak of N_m per solid angle;
 - the two largest fragments' grains by aggregate of origin (1, 2), and how much of each fragment
-  the aggregate it mostly came from makes up.
+  the aggregate it mostly came from makes up;
+- where the run folder is still at hand (its final.npz), the three largest fragments' speed
+  relative to the centre of mass and the angle of their motion to the collision axis (x).
 """
 import json
 import math
 import sqlite3
 import sys
 
+import numpy as np
+
+from dustcollide.campaign.runfolder import RunFolder
+
 db, campaign = sys.argv[1], sys.argv[2]
 velocity = float(sys.argv[3]) if len(sys.argv) > 3 else 15.0
 geometry = sys.argv[4] if len(sys.argv) > 4 else "sph-sph"
 con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
 runs = con.execute(
-    "SELECT r.id, r.replica, o.n1, o.growth_ratio, o.n_monomers, o.monomer_mass, "
+    "SELECT r.id, r.workdir, r.replica, o.n1, o.growth_ratio, o.n_monomers, o.monomer_mass, "
     "o.large_fragment_mass, o.tau_small, o.tau_small_se, o.tau_small_n, o.tau_large, "
     "o.tau_large_se, o.tau_large_n, o.detail FROM runs r JOIN campaigns c ON c.id = r.campaign_id "
     "JOIN outcomes o ON o.run_id = r.id WHERE c.name = ? AND r.geometry = ? AND r.velocity = ? "
@@ -37,7 +43,8 @@ print(f"{campaign}, {geometry}, {velocity:g} m/s")
 print("| replica | n_gr | τ (1–10) | τ (10–100) | monomer mass | large-fragment mass | large / monomer "
       "| N_m at 80–100° | at 60–120° | peak bin | two largest fragments (origin 1, 2) |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
-for (rid, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) in runs:
+motion = []
+for (rid, workdir, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) in runs:
     bins = con.execute("SELECT theta_lo, theta_hi, count FROM monomer_angles WHERE run_id = ? "
                        "ORDER BY bin", (rid,)).fetchall()
     total = sum(c for _, _, c in bins)
@@ -51,3 +58,13 @@ for (rid, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) in runs:
     print(f"| {rep} | {g:.3f} | {tau(ts, tss, tsn)} | {tau(tl, tls, tln)} | {mm} | {lm} | "
           f"{lm / mm:.1f}× | {plane:.3f} | {wide:.3f} | {bins[k][0]:g}–{bins[k][1]:g}° "
           f"(of {total} moving monomers) | {parts} |")
+    if RunFolder(workdir).final.exists():
+        final = RunFolder(workdir).read_final()
+        v, labels = np.asarray(final["v"]), np.asarray(final["labels"])
+        rel = [v[labels == k].mean(axis=0) - v.mean(axis=0) for k in range(3)]
+        motion.append(f"replica {rep}: " + ", ".join(
+            f"{np.linalg.norm(u):.2f} m/s at {np.degrees(np.arccos(abs(u[0]) / np.linalg.norm(u))):.0f}°"
+            for u in rel))
+if motion:
+    print("\nThe three largest fragments' motion (speed against the centre of mass, angle to the axis):")
+    print("\n".join(motion))
