@@ -2,7 +2,8 @@
 
     python docs/calibration/held_out.py DB CAMPAIGN [VELOCITY=15] [GEOMETRY=sph-sph]
 
-- τ over sizes 1–10 and 10–100 (the stored maximum-likelihood fits, ± SE, [fragments in range]);
+- τ over sizes 1–10 and 10–100 (the stored maximum-likelihood fits, ± SE, [fragments in range]),
+  and the same fit on the fragments of all replicas pooled (each run's largest left out);
 - the mass in large fragments (≥ 1 % of all grains) against the monomer mass;
 - N_m(θ), the monomers' directions against the collision axis (10° bins): the share within
   80–100° (the collision plane ± 10°; 0.174 for an isotropic spray) and within 60–120° (0.5), and
@@ -16,10 +17,12 @@ import json
 import math
 import sqlite3
 import sys
+from collections import Counter
 
 import numpy as np
 
 from dustcollide.campaign.runfolder import RunFolder
+from dustcollide.kernel.observables import power_law_fit
 
 db, campaign = sys.argv[1], sys.argv[2]
 velocity = float(sys.argv[3]) if len(sys.argv) > 3 else 15.0
@@ -43,7 +46,7 @@ print(f"{campaign}, {geometry}, {velocity:g} m/s")
 print("| replica | n_gr | τ (1–10) | τ (10–100) | monomer mass | large-fragment mass | large / monomer "
       "| N_m at 80–100° | at 60–120° | peak bin | two largest fragments (origin 1, 2) |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
-motion = []
+motion, pooled = [], Counter()
 for (rid, workdir, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) in runs:
     bins = con.execute("SELECT theta_lo, theta_hi, count FROM monomer_angles WHERE run_id = ? "
                        "ORDER BY bin", (rid,)).fetchall()
@@ -53,18 +56,25 @@ for (rid, workdir, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) i
     per_sr = [c / (2 * math.pi * (math.cos(math.radians(lo)) - math.cos(math.radians(hi))))
               for lo, hi, c in bins]
     k = max(range(len(bins)), key=per_sr.__getitem__)
+    sizes = dict(con.execute("SELECT size, count FROM fragment_sizes WHERE run_id = ?", (rid,)))
+    sizes[max(sizes)] -= 1  # the run's largest fragment, the remnant, as the stored fits leave it out
+    pooled.update(sizes)
     origins = json.loads(detail)["fragment_origins"][:2]
     parts = ", ".join(f"{a + b} ({a}, {b}; {max(a, b) / (a + b):.0%})" for a, b in origins)
     print(f"| {rep} | {g:.3f} | {tau(ts, tss, tsn)} | {tau(tl, tls, tln)} | {mm} | {lm} | "
           f"{lm / mm:.1f}× | {plane:.3f} | {wide:.3f} | {bins[k][0]:g}–{bins[k][1]:g}° "
           f"(of {total} moving monomers) | {parts} |")
-    if RunFolder(workdir).final.exists():
-        final = RunFolder(workdir).read_final()
+    folder = RunFolder(workdir)
+    if folder.final.exists():
+        final = folder.read_final()
         v, labels = np.asarray(final["v"]), np.asarray(final["labels"])
         rel = [v[labels == k].mean(axis=0) - v.mean(axis=0) for k in range(3)]
         motion.append(f"replica {rep}: " + ", ".join(
             f"{np.linalg.norm(u):.2f} m/s at {np.degrees(np.arccos(abs(u[0]) / np.linalg.norm(u))):.0f}°"
             for u in rel))
+fits = [power_law_fit(pooled, lo, hi, exclude_largest=False) for lo, hi in ((1, 10), (10, 100))]
+print(f"| all {len(runs)}, pooled | | " + " | ".join(tau(f["tau"], f["se"], f["n"]) for f in fits)
+      + " | | | | | | | |")
 if motion:
     print("\nThe three largest fragments' motion (speed against the centre of mass, angle to the axis):")
     print("\n".join(motion))

@@ -5,12 +5,14 @@
 Rows of campaigns named calibration-* or paper-20000-* that DB holds replace the CSV's rows with
 the same campaign, geometry, velocity, replica and sweep, or are added; every other row is kept
 as it is, so runs of a database that is gone stay in the CSV. The CSV's columns are taken from the
-`results` view (`dustcollide query SQL --csv`)."""
+`results` view, written as `dustcollide query SQL --csv` writes them."""
 import csv
 import io
-import subprocess
 import sys
 from pathlib import Path
+
+import dustcollide
+from dustcollide.campaign.output import csv_text
 
 db = sys.argv[1]
 out = Path(sys.argv[2] if len(sys.argv) > 2 else Path(__file__).parents[1] / "validation" / "results.csv")
@@ -18,9 +20,7 @@ old = list(csv.DictReader(out.open()))
 header = list(old[0].keys())
 sql = (f"SELECT {', '.join(header)} FROM results WHERE status = 'done' AND "
        "(campaign LIKE 'calibration-%' OR campaign LIKE 'paper-20000-%')")
-text = subprocess.run(["dustcollide", "query", sql, "--db", db, "--csv"], check=True,
-                      capture_output=True, text=True).stdout
-new = list(csv.DictReader(io.StringIO(text)))
+new = list(csv.DictReader(io.StringIO(csv_text(*dustcollide.query(sql, db)))))
 
 
 def key(row):
