@@ -138,6 +138,9 @@ def main(args):
         (cv, g, label(c, g)) for p in paths[1:] for c, g, n, cv in curves(p)
         if n == n_grains and (c, g["geometry"], g["sweep"]) != (ref_campaign, "sph-sph", ref["sweep"])]
     for i, (cv, g, name) in enumerate(rows):
+        if len(cv) < 2:  # a campaign still running: no crossing yet
+            print(f"| {name} | - | {len(cv)} velocities finished: no crossing yet |||||| ")
+            continue
         ratio = critical_ratio(cv, ref_curve, n_boot=N_BOOT)
         cells = [*cell(g, "v_fu", ref, ratio), *cell(g, "v_gr", ref, ratio)]
         if i == 0:
