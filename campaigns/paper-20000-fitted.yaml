@@ -26,4 +26,4 @@ run:
   output_interval: 0.5e-6
   early_stop:
     enabled: true
-    window: 10.0e-6
+    window: 20.0e-6
