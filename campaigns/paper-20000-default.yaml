@@ -2,8 +2,9 @@
 # the paper's 1.25 m/s step around the crossings the size series expects (v_fu ≈ 8.1, v_gr ≈ 8.6
 # m/s at N = 6000, docs/size-study.md, `dustcollide docs size-study`): a measurement in place of
 # the size law's extrapolation. The size series's seed, so it extends that series. Run with
-# `--workers 1 --threads 2` (docs/calibration.md, `dustcollide docs calibration`: ≈ 1–2 h a run
-# on two cores).
+# `--workers 1 --threads 2` (docs/calibration.md, `dustcollide docs calibration`: ≈ 1–1.4 h a
+# run on two cores), or `--threads 1` beside another campaign (≈ 2 h). Early-stop window 20 µs, as
+# for paper-20000-fitted.
 name: paper-20000-default
 material:
   preset: silica-0.76um
