@@ -1,4 +1,4 @@
-"""n_gr against v for sph-sph: the default and the fitted constants, at N = 1000 and 3000, from
+"""n_gr against v for sph-sph: the default and the fitted constants, at N = 1000, 3000 and 20,000, from
 docs/validation/results.csv, with the paper's v_fu and v_gr: `python docs/calibration/curves.py`
 writes docs/calibration/curves.png. Dots: single runs; lines: the mean over replicas at each
 velocity where every replica has run."""
@@ -18,6 +18,8 @@ CURVES = [  # label, campaign, sweep (JSON as stored), colour
     ("A = 55.6 Pa s, ξ_r,crit = 3.2 nm, N = 1000", "calibration-n1000-rolling",
      {"material.normal_damping": 55.6}, "tab:orange"),
     ("fitted (same constants), N = 3000", "calibration-n3000", {}, "tab:red"),
+    ("default, N = 20,000", "paper-20000-default", {}, "tab:brown"),
+    ("fitted, N = 20,000", "paper-20000-fitted", {}, "tab:purple"),
 ]
 rows = list(csv.DictReader((HERE.parent / "validation" / "results.csv").open()))
 fig, ax = plt.subplots(figsize=(7, 4.5))
