@@ -43,22 +43,14 @@ def build_report(engine, campaign: str | None = None, n_boot: int = 1000,
                                 Run.provenance, Run.key)
                          .join(Campaign).outerjoin(Outcome)
                          .where(Campaign.name == campaign).order_by(Run.id)).all()
-    by_group = defaultdict(lambda: defaultdict(list))   # (sweep, geometry) -> velocity -> n_gr
-    unfinished = defaultdict(list)
-    sizes = defaultdict(set)
+    curves = growth_curves({**r._mapping, "campaign": campaign} for r in rows)
     runs = []
     commits, versions, analyses = set(), set(), set()
     for r in rows:
-        group = (json.dumps(r.sweep or {}, sort_keys=True), r.geometry)
-        sizes[group].add((r.n_grains_1, r.n_grains_2))
         if r.status == "done":
-            by_group[group][r.velocity].append(r.growth_ratio)
             commits.add((r.provenance or {}).get("git_commit"))
             versions.add((r.provenance or {}).get("version"))
             analyses.add(json.dumps(r.analysis, sort_keys=True) if r.analysis else None)
-        else:
-            unfinished[group].append({"velocity": r.velocity, "replica": r.replica, "status": r.status})
-            by_group[group]  # keep the group listed
         fits = list(((r.detail or {}).get("tau_fit") or {}).values())
         runs.append({"key": r.key, "geometry": r.geometry, "sweep": r.sweep or {},
                      "velocity": r.velocity, "replica": r.replica,
@@ -78,9 +70,8 @@ def build_report(engine, campaign: str | None = None, n_boot: int = 1000,
     runs.sort(key=lambda r: (first[(json.dumps(r["sweep"], sort_keys=True), r["geometry"])],
                              r["velocity"], r["replica"]))
     groups = [{"sweep": json.loads(sweep), "geometry": geom,
-               **group_entry(by_group[(sweep, geom)], sizes[(sweep, geom)],
-                              unfinished.get((sweep, geom), []), n_boot)}
-              for sweep, geom in by_group]
+               **group_entry(c["curve"], c["sizes"], c["unfinished"], n_boot)}
+              for (_, sweep, geom), c in curves.items()]
     with Session(engine) as s:
         spec_json = s.scalar(select(Campaign.spec_json).where(Campaign.name == campaign))
     from dustcollide.campaign.plan import group_key
@@ -217,6 +208,30 @@ def sweep_series(groups, n_target: int = 20000) -> list[dict]:
                     entry["fits"][k] = fit_size_laws([p["x"] for p in pts], [p[k] for p in pts], sigma,
                                                      n_target=n_target)
             out.append(entry)
+    return out
+
+
+def growth_curves(rows) -> dict:
+    """Runs grouped into growth-ratio curves as the report groups them, in the order of first
+    appearance: {(campaign, sweep as sorted JSON, geometry): {"curve": {velocity: [n_gr of each
+    finished replica]}, "sizes": {(N_1, N_2)}, "unfinished": [{velocity, replica, status}]}}.
+    rows: mappings with the `results` view's columns campaign, geometry, sweep, velocity,
+    replica, status, growth_ratio, n_grains_1 and n_grains_2, as the database gives them or as
+    text (a CSV of the view, e.g. docs/validation/results.csv)."""
+    out = {}
+    for r in rows:
+        sweep = r["sweep"]
+        sweep = json.loads(sweep or "{}") if isinstance(sweep, str) else (sweep or {})
+        c = out.setdefault((r["campaign"], json.dumps(sweep, sort_keys=True), r["geometry"]),
+                           {"curve": defaultdict(list), "sizes": set(), "unfinished": []})
+        c["sizes"].add((int(r["n_grains_1"]), int(r["n_grains_2"])))
+        if r["status"] == "done":
+            c["curve"][float(r["velocity"])].append(float(r["growth_ratio"]))
+        else:
+            c["unfinished"].append({"velocity": float(r["velocity"]), "replica": int(r["replica"]),
+                                    "status": r["status"]})
+    for c in out.values():
+        c["curve"] = dict(c["curve"])
     return out
 
 

@@ -85,3 +85,22 @@ def test_size_sweep_is_fitted_extrapolated_and_plotted():
     fitted = curves["v_fu, power law"]
     x, y = fitted.get_xdata(), fitted.get_ydata()
     assert abs(y[0] - 0.6 * x[0] ** 0.3) < 1e-9 and x[-1] == 20000
+
+
+def test_results_csv_gives_the_reports_curves(smoke_db, tmp_path):
+    """A CSV of the results view (`query --csv`, as docs/validation/results.csv is written),
+    grouped by growth_curves, gives the report's growth ratios and critical velocities exactly."""
+    import csv
+    import io
+    from dustcollide.campaign.report import group_entry, growth_curves
+    rep = json.loads(cli("report", "--json", "--db", smoke_db, cwd=tmp_path).stdout)
+    text = cli("query", "SELECT * FROM results", "--csv", "--db", smoke_db, cwd=tmp_path).stdout
+    curves = growth_curves(csv.DictReader(io.StringIO(text)))
+    assert [(c, json.loads(s), g) for c, s, g in curves] == [
+        (rep["campaign"], g["sweep"], g["geometry"]) for g in rep["groups"]]
+    for g, c in zip(rep["groups"], curves.values()):
+        entry = json.loads(json.dumps(group_entry(c["curve"], c["sizes"], c["unfinished"], 1000)))
+        for k in ("growth_ratio", "replicas", "v_fu", "v_gr", "v_fu_ci", "v_gr_ci", "notes"):
+            assert entry[k] == g[k], k
+        assert sum(map(len, c["curve"].values())) == sum(
+            r["status"] == "done" and r["geometry"] == g["geometry"] for r in rep["runs"])

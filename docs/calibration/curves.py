@@ -4,12 +4,13 @@ writes docs/calibration/curves.png. Dots: single runs; lines: the mean over repl
 velocity where every replica has run."""
 import csv
 import json
-from collections import defaultdict
 from pathlib import Path
 
 import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+
+from dustcollide.campaign.report import growth_curves
 
 HERE = Path(__file__).parent
 CURVES = [  # label, campaign, sweep (JSON as stored), colour
@@ -21,14 +22,10 @@ CURVES = [  # label, campaign, sweep (JSON as stored), colour
     ("default, N = 20,000", "paper-20000-default", {}, "tab:brown"),
     ("fitted, N = 20,000", "paper-20000-fitted", {}, "tab:purple"),
 ]
-rows = list(csv.DictReader((HERE.parent / "validation" / "results.csv").open()))
+curves = growth_curves(csv.DictReader((HERE.parent / "validation" / "results.csv").open()))
 fig, ax = plt.subplots(figsize=(7, 4.5))
 for label, campaign, sweep, colour in CURVES:
-    runs = defaultdict(list)
-    for r in rows:
-        if (r["campaign"] == campaign and r["geometry"] == "sph-sph" and r["status"] == "done"
-                and json.loads(r["sweep"] or "{}") == sweep):
-            runs[float(r["velocity"])].append(float(r["growth_ratio"]))
+    runs = curves.get((campaign, json.dumps(sweep, sort_keys=True), "sph-sph"), {}).get("curve")
     if not runs:
         continue
     replicas = max(len(g) for g in runs.values())

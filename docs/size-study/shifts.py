@@ -28,7 +28,7 @@ import csv
 import json
 import sys
 
-from dustcollide.campaign.report import group_entry
+from dustcollide.campaign.report import group_entry, growth_curves
 from dustcollide.kernel.critical import critical_ratio
 
 EDGE = 0.02
@@ -39,31 +39,16 @@ def curves(path):
     """(campaign, group, N, {velocity: [n_gr of each finished replica]}) per curve of a report,
     or of a results.csv (its rows per campaign, geometry and sweep, analysed as the report does)."""
     if path.endswith(".csv"):
-        yield from csv_curves(path)
-        return
-    rep = json.load(open(path))
-    for g in rep["groups"]:
-        runs = [r for r in rep["runs"] if r["geometry"] == g["geometry"] and r["sweep"] == g["sweep"]]
-        n = {r["n_grains"][0] for r in runs}
-        curve = {}
-        for r in runs:
-            if r["status"] == "done":
-                curve.setdefault(r["velocity"], []).append(r["growth_ratio"])
-        yield rep["campaign"], g, n.pop() if len(n) == 1 else None, curve
-
-
-def csv_curves(path):
-    groups, sizes = {}, {}
-    for r in csv.DictReader(open(path)):
-        if r["status"] == "done":
-            key = (r["campaign"], r["geometry"], r["sweep"])
-            groups.setdefault(key, {}).setdefault(float(r["velocity"]), []).append(float(r["growth_ratio"]))
-            sizes.setdefault(key, set()).add((int(r["n_grains_1"]), int(r["n_grains_2"])))
-    for key, curve in groups.items():
-        campaign, geometry, sweep = key
-        g = {"sweep": json.loads(sweep), "geometry": geometry, **group_entry(curve, sizes[key], [], 1000)}
-        n = {n1 for n1, _ in sizes[key]}  # as from a report: N of the first aggregate, if one
-        yield campaign, g, n.pop() if len(n) == 1 else None, curve
+        rows = list(csv.DictReader(open(path)))
+    else:
+        rep = json.load(open(path))
+        rows = [{**r, "campaign": rep["campaign"], "n_grains_1": r["n_grains"][0],
+                 "n_grains_2": r["n_grains"][1]} for r in rep["runs"]]
+    for (campaign, sweep, geometry), c in growth_curves(rows).items():
+        g = {"sweep": json.loads(sweep), "geometry": geometry,
+             **group_entry(c["curve"], c["sizes"], c["unfinished"], 1000)}
+        n = {n1 for n1, _ in c["sizes"]}  # N of the first aggregate, if one
+        yield campaign, g, n.pop() if len(n) == 1 else None, c["curve"]
 
 
 def cell(g, k, ref, ratio):

@@ -1,16 +1,14 @@
 """v_fu and v_gr of the validation campaign with the intervals of dustcollide.kernel.critical,
 from the growth ratios stored in results.csv (all 3 replicas): `python docs/validation/intervals.py`."""
 import csv
-from collections import defaultdict
 from pathlib import Path
 
+from dustcollide.campaign.report import growth_curves
 from dustcollide.kernel.critical import critical_velocities
 
-rows = list(csv.DictReader(open(Path(__file__).with_name("results.csv"))))
-curves = defaultdict(lambda: defaultdict(list))
-for r in rows:
-    if r["campaign"] == "validation" and r["status"] == "done":
-        curves[r["geometry"]][float(r["velocity"])].append(float(r["growth_ratio"]))
+rows = csv.DictReader(open(Path(__file__).with_name("results.csv")))
+curves = {geometry: c["curve"] for (campaign, _, geometry), c in growth_curves(rows).items()
+          if campaign == "validation"}
 
 
 def cell(cv, k):
