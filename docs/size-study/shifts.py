@@ -38,15 +38,19 @@ N_BOOT = 100_000
 def curves(path):
     """(campaign, group, N, {velocity: [n_gr of each finished replica]}) per curve of a report,
     or of a results.csv (its rows per campaign, geometry and sweep, analysed as the report does)."""
+    reported = {}  # a report's own group entries, used as it states them
     if path.endswith(".csv"):
         rows = list(csv.DictReader(open(path)))
     else:
         rep = json.load(open(path))
         rows = [{**r, "campaign": rep["campaign"], "n_grains_1": r["n_grains"][0],
                  "n_grains_2": r["n_grains"][1]} for r in rep["runs"]]
+        reported = {(rep["campaign"], json.dumps(g["sweep"], sort_keys=True), g["geometry"]): g
+                    for g in rep["groups"]}
     for (campaign, sweep, geometry), c in growth_curves(rows).items():
-        g = {"sweep": json.loads(sweep), "geometry": geometry,
-             **group_entry(c["curve"], c["sizes"], c["unfinished"], 1000)}
+        g = reported.get((campaign, sweep, geometry)) or {
+            "sweep": json.loads(sweep), "geometry": geometry,
+            **group_entry(c["curve"], c["sizes"], c["unfinished"], 1000)}
         n = {n1 for n1, _ in c["sizes"]}  # N of the first aggregate, if one
         yield campaign, g, n.pop() if len(n) == 1 else None, c["curve"]
 
