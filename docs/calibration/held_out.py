@@ -7,7 +7,8 @@
 - the mass in large fragments (≥ 1 % of all grains) against the monomer mass;
 - N_m(θ), the monomers' directions against the collision axis (10° bins): the share within
   80–100° (the collision plane ± 10°; 0.174 for an isotropic spray) and within 60–120° (0.5), and
-  the bin of the peak of N_m per solid angle;
+  the bin of the peak of N_m per solid angle, and the share at θ < 90° (θ from −x: aggregate 1's
+  side, the paper's "left-hand side");
 - the two largest fragments' grains by aggregate of origin (1, 2), and how much of each fragment
   the aggregate it mostly came from makes up;
 - where the run folder is still at hand (its final.npz), the three largest fragments' speed
@@ -44,8 +45,8 @@ def tau(t, se, n):
 
 print(f"{campaign}, {geometry}, {velocity:g} m/s")
 print("| replica | n_gr | τ (1–10) | τ (10–100) | monomer mass | large-fragment mass | large / monomer "
-      "| N_m at 80–100° | at 60–120° | peak bin | two largest fragments (origin 1, 2) |")
-print("|---|---|---|---|---|---|---|---|---|---|---|")
+      "| N_m at 80–100° | at 60–120° | at θ < 90° | peak bin | two largest fragments (origin 1, 2) |")
+print("|---|---|---|---|---|---|---|---|---|---|---|---|")
 motion, pooled = [], Counter()
 for (rid, workdir, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) in runs:
     bins = con.execute("SELECT theta_lo, theta_hi, count FROM monomer_angles WHERE run_id = ? "
@@ -53,6 +54,7 @@ for (rid, workdir, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) i
     total = sum(c for _, _, c in bins)
     plane = sum(c for lo, hi, c in bins if lo >= 80 and hi <= 100) / total
     wide = sum(c for lo, hi, c in bins if lo >= 60 and hi <= 120) / total
+    left = sum(c for lo, hi, c in bins if hi <= 90) / total
     per_sr = [c / (2 * math.pi * (math.cos(math.radians(lo)) - math.cos(math.radians(hi))))
               for lo, hi, c in bins]
     k = max(range(len(bins)), key=per_sr.__getitem__)
@@ -62,7 +64,7 @@ for (rid, workdir, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) i
     origins = json.loads(detail)["fragment_origins"][:2]
     parts = ", ".join(f"{a + b} ({a}, {b}; {max(a, b) / (a + b):.0%})" for a, b in origins)
     print(f"| {rep} | {g:.3f} | {tau(ts, tss, tsn)} | {tau(tl, tls, tln)} | {mm} | {lm} | "
-          f"{lm / mm:.1f}× | {plane:.3f} | {wide:.3f} | {bins[k][0]:g}–{bins[k][1]:g}° "
+          f"{lm / mm:.1f}× | {plane:.3f} | {wide:.3f} | {left:.3f} | {bins[k][0]:g}–{bins[k][1]:g}° "
           f"(of {total} moving monomers) | {parts} |")
     folder = RunFolder(workdir)
     if folder.final.exists():
@@ -74,7 +76,7 @@ for (rid, workdir, rep, n1, g, nm, mm, lm, ts, tss, tsn, tl, tls, tln, detail) i
             for u in rel))
 fits = [power_law_fit(pooled, lo, hi, exclude_largest=False) for lo, hi in ((1, 10), (10, 100))]
 print(f"| all {len(runs)}, pooled | | " + " | ".join(tau(f["tau"], f["se"], f["n"]) for f in fits)
-      + " | | | | | | | |")
+      + " | | | | | | | | |")
 if motion:
     print("\nThe three largest fragments' motion (speed against the centre of mass, angle to the axis):")
     print("\n".join(motion))
