@@ -33,7 +33,7 @@ for label, campaign, sweep, colour in CURVES:
     ax.plot([x for x in v for _ in runs[x]], [g for x in v for g in runs[x]], ".", color=colour, alpha=0.5)
     full = [x for x in v if len(runs[x]) == replicas]
     ax.plot(full, [sum(runs[x]) / replicas for x in full], "-", color=colour,
-            label=f"{label} ({replicas} replicas)")
+            label=f"{label} ({replicas} replica{'s' if replicas > 1 else ''})")
 for level in (1.5, 1.0):
     ax.axhline(level, color="0.8", lw=0.8, zorder=0)
 for v, name in ((11.5, "paper v_fu"), (15.0, "paper v_gr")):
