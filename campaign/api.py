@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Optional
 
 from dustcollide.campaign.errors import UserError
-from dustcollide.campaign.runfolder import (AGGREGATES, campaign_specs, keep_campaign_spec, run_folder,
-                                            run_specs)
+from dustcollide.campaign.runfolder import (AGGREGATES, campaign_specs, current_folder, keep_campaign_spec,
+                                            run_folder, run_specs)
 
 
 class Executor(str, Enum):
@@ -234,8 +234,8 @@ def preflight_run(spec_path, db: str, workdir: Optional[Path], retry_limit: int,
         finally:
             engine.dispose()
     root = workroot(db, workdir)
-    check_folders([known.get(r.key, ("pending", 0, str(run_folder(root, spec.name, r.key)))) for r in runs],
-                  retry_limit)
+    check_folders([(st, a, current_folder(w, root, spec.name, k)) for k, (st, a, w) in
+                   ((r.key, known.get(r.key, ("pending", 0, None))) for r in runs)], retry_limit)
 
 
 def rebuild(db: str, workdir: Optional[Path]) -> int:
@@ -279,6 +279,22 @@ def find_run_folders(engine, root: Path, names) -> None:
                     continue
                 if spec_file.parent != run_folder(root, name, key):
                     s.execute(update(Run).where(Run.key == key).values(workdir=str(spec_file.parent)))
+
+
+def relocate_runs(engine, root: Path, names) -> None:
+    """The runs not yet done take their current_folder under this work folder; done runs keep
+    the record of where they ran."""
+    from sqlalchemy import select, update
+    from sqlalchemy.orm import Session
+    from dustcollide.campaign.db import Campaign, Run
+    with Session(engine) as s, s.begin():
+        q = select(Run.id, Run.key, Run.workdir, Campaign.name).join(Campaign).where(Run.status != "done")
+        if names:
+            q = q.where(Campaign.name.in_(names))
+        for run_id, key, stored, name in s.execute(q).all():
+            folder = current_folder(stored, root, name, key)
+            if folder != stored:
+                s.execute(update(Run).where(Run.id == run_id).values(workdir=folder))
 
 
 def next_rounds(engine, db, workdir, names, retry_limit: int = 3) -> int:
@@ -361,6 +377,7 @@ def run_campaign(spec, db: Optional[str] = None, workers: int = 1, threads: int 
     preflight_run(spec, db, workdir, retry_limit, name)
     cs, _, engine, _, _ = register_spec(spec, db, workdir, name, retry_limit=retry_limit,
                                         notice=notice, command="run")
+    relocate_runs(engine, workroot(db, workdir), [cs.name])
     counts = execute_rounds(engine, db, workdir, [cs.name], executor, workers, retry_limit,
                             options, threads, progress)
     return outcome_document(engine, counts, [cs.name])
@@ -389,12 +406,14 @@ def resume_campaigns(db: Optional[str] = None, campaign: Optional[str] = None, w
             if campaign not in names:
                 raise UserError(f"--campaign {campaign!r}: unknown campaign; the database holds "
                                 f"{', '.join(names) or 'none'}")
-        q = select(Run.status, Run.attempts, Run.workdir).join(Campaign)
+        q = select(Run.status, Run.attempts, Run.workdir, Campaign.name, Run.key).join(Campaign)
         if campaign is not None:
             q = q.where(Campaign.name == campaign)
         rows = s.execute(q).all()
-    check_folders(rows, retry_limit)
+    root = workroot(db, workdir)
+    check_folders([(st, a, current_folder(w, root, c, k)) for st, a, w, c, k in rows], retry_limit)
     names = [campaign] if campaign else None
+    relocate_runs(engine, root, names)
     next_rounds(engine, db, workdir, names, retry_limit)  # killed between rounds: plan the next
     counts = execute_rounds(engine, db, workdir, names, executor, workers, retry_limit, options,
                             threads, progress)

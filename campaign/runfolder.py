@@ -45,6 +45,15 @@ def run_folder(root, campaign: str, key: str) -> Path:
     return Path(root) / campaign / key[:16]
 
 
+def current_folder(stored, root, campaign: str, key: str) -> str:
+    """Where a run not yet done goes on: its stored folder, unless the campaign folder around it
+    is gone (the database was moved, or restored from a dump on another machine); then its
+    place under this work folder."""
+    if stored and Path(stored).parent.exists():
+        return stored
+    return str(run_folder(root, campaign, key))
+
+
 def keep_campaign_spec(root, spec) -> None:
     """The campaign's spec beside its run folders (rewritten only where it changed)."""
     folder = Path(root) / spec.name

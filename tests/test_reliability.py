@@ -136,6 +136,26 @@ def test_kill_anywhere_then_resume(reference, tmp_path):
             json.loads(f.read_text())  # complete, never half-written
 
 
+@pytest.mark.parametrize("command", ["run", "resume"])
+def test_a_database_moved_elsewhere_goes_on_under_its_new_work_folder(reference, tmp_path, command):
+    """A planned campaign's database moved (as a dump restored on another machine is): its runs
+    go on in the work folder beside it, not at the paths stored where it was planned."""
+    ref_dir, expected = reference
+    old = fresh(tmp_path, "old", ref_dir)
+    cli("plan", old / "mini.yaml", db=old / "dustcollide.sqlite")
+    new = tmp_path / "new"
+    shutil.copytree(old, new)
+    shutil.rmtree(old)
+    db = new / "dustcollide.sqlite"
+    cli(*((command, new / "mini.yaml") if command == "run" else (command,)), "--workers", "2", db=db)
+    assert not old.exists()
+    assert outcomes(db)[:3] == expected[:3]
+    con = sqlite3.connect(db)
+    folders = [Path(w) for (w,) in con.execute("SELECT workdir FROM runs")]
+    con.close()
+    assert len(folders) == 4 and all(f.parent == new / "dustcollide-runs" / "mini" and f.is_dir() for f in folders)
+
+
 def test_a_killed_worker_fails_its_pool_s_runs_and_the_driver_goes_on(reference, tmp_path):
     """SIGKILL of one worker while both run: the driver neither hangs nor crashes; the runs of
     the broken pool fail, the others finish in fresh workers, and resume does the rest."""
