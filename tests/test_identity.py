@@ -305,3 +305,39 @@ def test_report_over_campaigns_of_other_sizes(ran, tmp_path):
     cli("plan", write(d / "damped.yaml", damped), "--db", db, cwd=d)
     one_error_line(cli("report", "--campaign", "mini", "--campaign", "mini-damped", "--db", db, cwd=d),
                    "--campaign 'mini-damped'", "material.normal_damping (27.8 stored, 55.6 now)")
+
+
+def test_a_longer_window_goes_on_from_the_shorter_window_s_checkpoint(tmp_path):
+    """docs/calibration/seed_checkpoints.py: a run stopped early by a short window, carried on
+    from its last checkpoint under a longer one, ends as the longer window's fresh run does, bit
+    for bit; a copy with other physics is refused."""
+    import subprocess
+    import sys
+    script = Path(__file__).resolve().parents[1] / "docs" / "calibration" / "seed_checkpoints.py"
+    run = {"duration": 4.0e-6, "checkpoint_interval": 0.1e-6, "output_interval": 0.05e-6}
+    short = {**MINI, "name": "short", "geometries": ["sph-sph"], "velocities": [10.0],
+             "run": {**run, "early_stop": {"enabled": True, "window": 0.2e-6}}}
+    long = {**short, "name": "long", "run": {**run, "early_stop": {"enabled": True, "window": 0.6e-6}}}
+    seeded, fresh = tmp_path / "seeded", tmp_path / "fresh"
+    seeded.mkdir(), fresh.mkdir()
+    db = seeded / "db.sqlite"
+    assert cli("run", write(seeded / "short.yaml", short), "--db", db, cwd=seeded).returncode == 0
+    t_stop, early = sqlite3.connect(db).execute("SELECT simulated_time, early_stopped FROM outcomes").fetchone()
+    assert early == 1 and t_stop < 4.0e-6
+    for name, spec in (("long", long), ("other", {**long, "name": "other", "velocities": [10.0],
+                                                  "aggregates": {**MINI["aggregates"], "seed": 8}})):
+        assert cli("plan", write(seeded / f"{name}.yaml", spec), "--db", db, cwd=seeded).returncode == 0
+    res = subprocess.run([sys.executable, script, db, "short", "other"], capture_output=True, text=True)
+    assert res.returncode == 1 and "more than a longer early-stop window" in res.stderr
+    res = subprocess.run([sys.executable, script, db, "short", "long"], capture_output=True, text=True)
+    assert res.returncode == 0 and "from " in res.stdout, res.stderr
+    assert cli("run", seeded / "long.yaml", "--db", db, cwd=seeded).returncode == 0
+    (folder,) = sqlite3.connect(db).execute("SELECT r.workdir FROM runs r JOIN campaigns c "
+                                            "ON c.id = r.campaign_id WHERE c.name = 'long'").fetchone()
+    start = json.loads((Path(folder) / "progress.json").read_text())["start_step"]
+    assert 0 < start * 5e-11 < t_stop  # it went on from the short run's last checkpoint
+    assert cli("run", write(fresh / "long.yaml", long), "--db", fresh / "db.sqlite", cwd=fresh).returncode == 0
+    a, b = stored(db), stored(fresh / "db.sqlite")
+    keep = {k for (k,) in sqlite3.connect(fresh / "db.sqlite").execute("SELECT key FROM runs")}
+    for table in ("outcomes", "sizes", "angles", "series"):
+        assert [r for r in a[table] if r[0] in keep] == b[table] and b[table], table
