@@ -1,5 +1,5 @@
 # paper-20000-default's fused runs again with a 60 µs early-stop window in place of 20 µs: at
-# N = 20,000 a fused body held for 40 µs before it broke in two (8.75 m/s, docs/calibration.md,
+# N = 20,000 a fused body held for 40 µs before it broke in two (8.75 m/s, docs/calibration.md, `dustcollide docs calibration`,
 # step 4), so a 20 µs window can stop a run that would still break. Each run goes on from its
 # paper-20000-default run's last checkpoint (the trajectory up to there does not depend on the
 # window): plan, then `python docs/calibration/seed_checkpoints.py DB paper-20000-default

@@ -1,6 +1,6 @@
 # paper-20000-fitted's fused runs again with a 60 µs early-stop window in place of 20 µs: at
 # N = 20,000 a fused body held for 40 µs before it broke in two (the default preset at 8.75 m/s,
-# docs/calibration.md, step 4), so a 20 µs window can stop a run that would still break. Each run
+# docs/calibration.md, `dustcollide docs calibration`, step 4), so a 20 µs window can stop a run that would still break. Each run
 # goes on from its paper-20000-fitted run's last checkpoint (the trajectory up to there does not
 # depend on the window): plan, then `python docs/calibration/seed_checkpoints.py DB
 # paper-20000-fitted paper-20000-fitted-window60`, then run with `--workers 1 --threads 2`.
