@@ -34,6 +34,13 @@ def run_keys(db: Path) -> list[str]:
     return keys
 
 
+def one_row(db: Path, sql: str) -> tuple:
+    con = sqlite3.connect(db)
+    row = con.execute(sql).fetchone()
+    con.close()
+    return row
+
+
 def dump(db: Path) -> list[str]:
     con = sqlite3.connect(db)
     lines = list(con.iterdump())
@@ -322,7 +329,7 @@ def test_a_longer_window_goes_on_from_the_shorter_window_s_checkpoint(tmp_path):
     seeded.mkdir(), fresh.mkdir()
     db = seeded / "db.sqlite"
     assert cli("run", write(seeded / "short.yaml", short), "--db", db, cwd=seeded).returncode == 0
-    t_stop, early = sqlite3.connect(db).execute("SELECT simulated_time, early_stopped FROM outcomes").fetchone()
+    t_stop, early = one_row(db, "SELECT simulated_time, early_stopped FROM outcomes")
     assert early == 1 and t_stop < 4.0e-6
     for name, spec in (("long", long), ("other", {**long, "name": "other", "velocities": [10.0],
                                                   "aggregates": {**MINI["aggregates"], "seed": 8}})):
@@ -332,12 +339,12 @@ def test_a_longer_window_goes_on_from_the_shorter_window_s_checkpoint(tmp_path):
     res = subprocess.run([sys.executable, script, db, "short", "long"], capture_output=True, text=True)
     assert res.returncode == 0 and "from " in res.stdout, res.stderr
     assert cli("run", seeded / "long.yaml", "--db", db, cwd=seeded).returncode == 0
-    (folder,) = sqlite3.connect(db).execute("SELECT r.workdir FROM runs r JOIN campaigns c "
-                                            "ON c.id = r.campaign_id WHERE c.name = 'long'").fetchone()
+    (folder,) = one_row(db, "SELECT r.workdir FROM runs r JOIN campaigns c ON c.id = r.campaign_id "
+                            "WHERE c.name = 'long'")
     start = json.loads((Path(folder) / "progress.json").read_text())["start_step"]
     assert 0 < start * 5e-11 < t_stop  # it went on from the short run's last checkpoint
     assert cli("run", write(fresh / "long.yaml", long), "--db", fresh / "db.sqlite", cwd=fresh).returncode == 0
     a, b = stored(db), stored(fresh / "db.sqlite")
-    keep = {k for (k,) in sqlite3.connect(fresh / "db.sqlite").execute("SELECT key FROM runs")}
+    keep = set(run_keys(fresh / "db.sqlite"))
     for table in ("outcomes", "sizes", "angles", "series"):
         assert [r for r in a[table] if r[0] in keep] == b[table] and b[table], table
