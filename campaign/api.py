@@ -204,13 +204,14 @@ def check_device_options(device, batch, executor, threads, gpus_per_job=None) ->
     return {"device": "cuda", "batch": batch}
 
 
-def check_folders(rows, retry_limit) -> None:
-    """Pre-flight over the run folders of the runs about to execute; reads only."""
+def check_folders(rows, root: Path, retry_limit) -> None:
+    """Pre-flight over the folders the runs about to execute go on in (current_folder under the
+    work folder root), from rows (status, attempts, stored folder, campaign, key); reads only."""
     from dustcollide.campaign.db import to_run
     from dustcollide.campaign.runfolder import RunFolder
-    for status, attempts, w in rows:  # a running run is reclaimed if its worker died
-        if w and (to_run(status, attempts, retry_limit) or status == "running"):
-            RunFolder(w).check()
+    for status, attempts, stored, name, key in rows:  # a running run is reclaimed if its worker died
+        if to_run(status, attempts, retry_limit) or status == "running":
+            RunFolder(current_folder(stored, root, name, key)).check()
 
 
 def preflight_run(spec_path, db: str, workdir: Optional[Path], retry_limit: int,
@@ -233,9 +234,8 @@ def preflight_run(spec_path, db: str, workdir: Optional[Path], retry_limit: int,
                     .where(Run.key.in_([r.key for r in runs]))).all()}
         finally:
             engine.dispose()
-    root = workroot(db, workdir)
-    check_folders([(st, a, current_folder(w, root, spec.name, k)) for k, (st, a, w) in
-                   ((r.key, known.get(r.key, ("pending", 0, None))) for r in runs)], retry_limit)
+    check_folders([(*known.get(r.key, ("pending", 0, None)), spec.name, r.key) for r in runs],
+                  workroot(db, workdir), retry_limit)
 
 
 def rebuild(db: str, workdir: Optional[Path]) -> int:
@@ -411,7 +411,7 @@ def resume_campaigns(db: Optional[str] = None, campaign: Optional[str] = None, w
             q = q.where(Campaign.name == campaign)
         rows = s.execute(q).all()
     root = workroot(db, workdir)
-    check_folders([(st, a, current_folder(w, root, c, k)) for st, a, w, c, k in rows], retry_limit)
+    check_folders(rows, root, retry_limit)
     names = [campaign] if campaign else None
     relocate_runs(engine, root, names)
     next_rounds(engine, db, workdir, names, retry_limit)  # killed between rounds: plan the next
