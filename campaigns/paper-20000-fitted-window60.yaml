@@ -3,7 +3,8 @@
 # docs/calibration.md, `dustcollide docs calibration`, step 4), so a 20 µs window can stop a run that would still break. Each run
 # goes on from its paper-20000-fitted run's last checkpoint (the trajectory up to there does not
 # depend on the window): plan, then `python docs/calibration/seed_checkpoints.py DB
-# paper-20000-fitted paper-20000-fitted-window60`, then run with `--workers 1 --threads 2`.
+# paper-20000-fitted paper-20000-fitted-window60`, then run with `--workers 1 --threads 2`
+# (without the source run's folder, it runs from its first step).
 # Fitted, not the paper's constants.
 name: paper-20000-fitted-window60
 material:
